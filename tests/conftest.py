@@ -4,6 +4,18 @@ import pytest
 
 import lerobot_uao  # noqa: F401  (sets MUJOCO_GL=egl before MuJoCo loads)
 
+
+@pytest.fixture(autouse=True)
+def _one_torch_thread():
+    """Two shared cores: torch's intra-op threads fight the renderer (30x slower ACT forwards)."""
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 SMALL = {"observation_height": 96, "observation_width": 128, "render_quality": "fast"}
 
 

@@ -6,7 +6,6 @@ import math
 import av
 import numpy as np
 import pytest
-import torch
 from lerobot.envs.factory import make_env, make_env_pre_post_processors
 from lerobot.scripts.lerobot_eval import eval_policy
 from tiny_policies import H, W, env_cfg, save_tiny_act
@@ -44,14 +43,6 @@ EPISODE_KEYS = {
     "n_steps_adv",
     "sphere_visible",
 }
-
-
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 @pytest.fixture(scope="module")

@@ -1,6 +1,5 @@
 import numpy as np
 import pytest
-import torch
 from lerobot.envs.factory import make_env, make_env_pre_post_processors
 from lerobot.scripts.lerobot_eval import eval_policy
 from tiny_policies import FakeEnvConfig, env_cfg, save_tiny_act
@@ -8,15 +7,6 @@ from tiny_policies import FakeEnvConfig, env_cfg, save_tiny_act
 from lerobot_uao.attack.losses import objective
 from lerobot_uao.rollout import EpisodeResult, LocalBackend, RolloutBackend, RolloutProgress, seeds_from
 from lerobot_uao.victims import VictimConfig, make_policy_victim, make_victim, resolve_policy_path
-
-
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    # Two shared cores: torch's intra-op threads fight the renderer (30x slower ACT forwards).
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 
 ray = pytest.importorskip("ray")
 TESTS = Path(__file__).resolve().parents[1]
@@ -62,15 +61,6 @@ def workers(ray_cluster):
     pool = RayWorkerPool(n_workers=2, cpus_per_worker=0.5)
     yield pool
     pool.close()
-
-
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    # The workers run torch with 1 thread (cpus_per_worker < 2); so does the local reference.
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 def expert_env(**kw):

@@ -7,47 +7,7 @@ import sys
 from pathlib import Path
 
 import pytest
-import torch
-
-
-def save_tiny_act(directory: Path, cameras=("top",), hw=(48, 64)) -> Path:
-    """A real ACTPolicy with random weights and its processors, saved the LeRobot way."""
-    from lerobot.configs import FeatureType, PolicyFeature
-    from lerobot.policies.act.configuration_act import ACTConfig
-    from lerobot.policies.act.modeling_act import ACTPolicy
-    from lerobot.policies.factory import make_pre_post_processors
-
-    inputs = {f"observation.images.{c}": PolicyFeature(FeatureType.VISUAL, (3, *hw)) for c in cameras}
-    inputs["observation.state"] = PolicyFeature(FeatureType.STATE, (14,))
-    cfg = ACTConfig(
-        input_features=inputs,
-        output_features={"action": PolicyFeature(FeatureType.ACTION, (14,))},
-        dim_model=32,
-        n_heads=2,
-        dim_feedforward=64,
-        n_encoder_layers=1,
-        n_decoder_layers=1,
-        latent_dim=8,
-        use_vae=False,
-        chunk_size=5,
-        n_action_steps=5,
-        pretrained_backbone_weights=None,
-        device="cpu",
-        push_to_hub=False,
-    )
-    torch.manual_seed(0)
-    policy = ACTPolicy(cfg)
-    stats = {k: {"mean": torch.zeros(f.shape), "std": torch.ones(f.shape)} for k, f in inputs.items()}
-    for k, f in inputs.items():
-        if f.type is FeatureType.VISUAL:
-            stats[k] = {"mean": torch.full((3, 1, 1), 0.5), "std": torch.full((3, 1, 1), 0.25)}
-    stats["observation.state"] = {"mean": torch.zeros(14), "std": torch.ones(14)}
-    stats["action"] = {"mean": torch.zeros(14), "std": torch.ones(14)}
-    pre, post = make_pre_post_processors(cfg, dataset_stats=stats)
-    policy.save_pretrained(directory)
-    pre.save_pretrained(directory)
-    post.save_pretrained(directory)
-    return directory
+from tiny_policies import save_tiny_act
 
 
 @pytest.mark.slow

@@ -8,7 +8,6 @@ from pathlib import Path
 
 import av
 import pytest
-import torch
 from lerobot.configs.default import EvalConfig
 from tiny_policies import H, W, save_tiny_act
 
@@ -24,14 +23,6 @@ SMALL = [
     "--env.render_quality=fast",
     "--eval.use_async_envs=false",
 ]
-
-
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 @pytest.fixture(scope="module")
