@@ -17,7 +17,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "render": ("render", "Render every camera of one scene (optionally with a patch) to one image."),
     "attack": ("attack", "Optimize a universal adversarial texture against policies (SPSA, Algorithm 1)."),
     "eval": ("eval", "Clean vs random-texture sphere vs patch: metrics.json, report, plots, videos."),
-    "demo": ("demo", "The main job on the embedded defaults: scene, sphere and scripted-expert rollouts."),
+    "demo": ("demo", "The main job on the shipped ACT victim: a short attack, its evaluation, the report."),
     "push": ("push", "Publish a patch directory and its model card on the Hub: push DIR REPO_ID."),
     "pull": ("pull", "Download a patch from the Hub and print its path and commit sha: pull REPO_ID."),
     "export": ("export", "Roll out clean and/or adversarial episodes into a LeRobot v3.0 dataset."),

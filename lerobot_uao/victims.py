@@ -7,6 +7,10 @@ A victim maps a batch of raw vector-env observations to a batch of actions. Thre
   checkpoint's pre/post processors and the env's (`make_env_pre_post_processors`);
 - the `pi0` shorthand (:data:`SHORTHANDS`): a configurable default Pi0 checkpoint
   (:data:`DEFAULT_PI0_CHECKPOINT`) whose camera names are mapped onto the env's automatically;
+- the shipped ACT victim (`act-aloha-uao`, :data:`SHIPPED_VICTIMS`): a LeRobot checkpoint trained in
+  this repository with `lerobot-train` (recipe `configs/train/act_aloha_uao_transfer_cube.json`) and
+  stored in the package; its `uao_env.json` names the scene it was trained in, which the shorthand
+  puts ahead of the user's `--env.*` flags;
 - the scripted expert (`expert`), which reads the episodes' initial object poses and never the
   pixels: its success must not move with the sphere, which makes it the experiments' control.
 
@@ -71,8 +75,13 @@ __all__ = [
 # The Hub checkpoint `--policy pi0` (`VictimConfig.name="pi0"`) resolves to; override it with
 # `VictimConfig.pi0_checkpoint` (e.g. a local fine-tune on ALOHA sim).
 DEFAULT_PI0_CHECKPOINT = "lerobot/pi0_base"
-# Shorthand victim names: `pi0` loads `pi0_checkpoint`; `expert` is the scripted non-visual control.
-SHORTHANDS = ("pi0", "expert")
+# Checkpoints shipped inside the package, by shorthand name (see `lerobot_uao/checkpoints/`).
+SHIPPED_VICTIMS = {"act-aloha-uao": Path(__file__).parent / "checkpoints" / "act-aloha-uao"}
+# The scene a shipped checkpoint was trained in: `{field: value}` of `AlohaUAOEnvConfig`.
+SHIPPED_ENV_FILE = "uao_env.json"
+# Shorthand victim names: `pi0` loads `pi0_checkpoint`; `act-aloha-uao` the shipped ACT checkpoint;
+# `expert` is the scripted non-visual control.
+SHORTHANDS = ("pi0", *SHIPPED_VICTIMS, "expert")
 # Policy types whose models pad cameras absent from the batch with blank images (pi0 family, SmolVLA).
 PADS_MISSING_CAMERAS = ("pi0", "pi05", "pi0_fast", "smolvla")
 # The scripted expert's timings are written for gym-aloha's 400-step episodes.
@@ -239,6 +248,7 @@ def resolve_policy_path(path: str | Path, cli_overrides: Sequence[str] | None = 
                 self.policy = resolve_policy_path(path, parser.get_cli_overrides("policy"))
     """
     from huggingface_hub.errors import LocalEntryNotFoundError
+    from lerobot import policies  # noqa: F401  (registers LeRobot's policy types, as lerobot-eval does)
     from lerobot.configs.policies import PreTrainedConfig
 
     path_str = str(path)
@@ -677,6 +687,8 @@ def make_victim(
         except (ValueError, FileNotFoundError) as err:
             raise VictimError(f"The scripted expert cannot run task {task!r}: {_one_line(err)}") from err
     rename_map = dict(cfg.rename_map)
+    if cfg.name in SHIPPED_VICTIMS:
+        policy_cfg = resolve_policy_path(shipped_checkpoint(cfg.name))
     if cfg.name == "pi0":
         policy_cfg = resolve_policy_path(cfg.pi0_checkpoint)
         if not rename_map:
@@ -707,16 +719,52 @@ def _auto_rename_map(policy_cfg: PreTrainedConfig, env_cfg: EnvConfig) -> dict[s
     return suggest_rename_map(unused, missing)
 
 
+def shipped_checkpoint(name: str) -> Path:
+    """The directory of the shipped checkpoint `name` (a key of :data:`SHIPPED_VICTIMS`).
+
+    Raises:
+        VictimError: Unknown name, or the checkpoint's files are missing from this install.
+    """
+    if name not in SHIPPED_VICTIMS:
+        raise VictimError(f"No shipped checkpoint {name!r}. Available: {list(SHIPPED_VICTIMS)}")
+    path = SHIPPED_VICTIMS[name]
+    if not (path / "model.safetensors").is_file() or not (path / "config.json").is_file():
+        raise VictimError(
+            f"The shipped checkpoint {name!r} is missing from {path} (model.safetensors, config.json): "
+            f"reinstall lerobot-uao from a full clone, or pass `--policy.path=<checkpoint dir>`."
+        )
+    return path
+
+
+def shipped_env_flags(name: str) -> list[str]:
+    """`--env.<field>=<value>` flags of the scene the shipped checkpoint `name` was trained in."""
+    env_file = shipped_checkpoint(name) / SHIPPED_ENV_FILE
+    if not env_file.is_file():
+        return []
+    env = json.loads(env_file.read_text())
+    flags = []
+    for key, value in env.items():
+        if isinstance(value, list):
+            value = "[" + ",".join(str(v) for v in value) + "]"
+        elif isinstance(value, bool):
+            value = str(value).lower()
+        flags.append(f"--env.{key}={value}")
+    return flags
+
+
 def expand_policy_shorthand(argv: Sequence[str]) -> list[str]:
     """Rewrite `--policy pi0` / `--policy=expert` into `--victim.name=...` for a draccus parser.
 
-    Other arguments (`--policy.path=...`, `--policy.type=...`) pass through unchanged.
+    Other arguments (`--policy.path=...`, `--policy.type=...`) pass through unchanged. A shipped
+    checkpoint (`--policy act-aloha-uao`) also puts the `--env.*` flags of the scene it was trained in
+    first, so that the user's own `--env.*` flags, which come later, still override them.
 
     Example:
         >>> expand_policy_shorthand(["--policy", "pi0", "--env.type=aloha_uao"])
         ['--victim.name=pi0', '--env.type=aloha_uao']
     """
     out: list[str] = []
+    env_flags: list[str] = []
     args = list(argv)
     i = 0
     while i < len(args):
@@ -736,4 +784,6 @@ def expand_policy_shorthand(argv: Sequence[str]) -> list[str]:
                 f"`--policy.path=<checkpoint dir or Hub id>` or `--policy.type=<type>`."
             )
         out.append(f"--victim.name={value}")
-    return out
+        if value in SHIPPED_VICTIMS:
+            env_flags = shipped_env_flags(value)
+    return [*env_flags, *out]

@@ -31,15 +31,6 @@ TOP = "observation.images.top"
 CAM_HIGH = "observation.images.cam_high"
 
 
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    # Two shared cores: torch's intra-op threads fight the renderer (30x slower ACT forwards).
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 @pytest.fixture(scope="module")
 def ckpts(tmp_path_factory):
     root = tmp_path_factory.mktemp("ckpts")
@@ -247,7 +238,9 @@ def test_task_string_reaches_the_policy(ckpts, obs_batch):
 
 
 def test_victim_config_and_dispatch_errors(ckpts):
-    with pytest.raises(VictimError, match=r"Victim 'pi1' is not known. Available: \['pi0', 'expert'\]"):
+    with pytest.raises(
+        VictimError, match=r"Victim 'pi1' is not known. Available: \['pi0', 'act-aloha-uao', 'expert'\]"
+    ):
         VictimConfig(name="pi1")
     with pytest.raises(VictimError, match="expert_plan_length"):
         VictimConfig(name="expert", expert_plan_length=50)

@@ -1,134 +1,170 @@
-"""`lerobot-uao demo`: the main job on the embedded defaults, in a few minutes on a laptop CPU.
+"""`lerobot-uao demo` (`make demo`): the main job on the embedded defaults, in about 10 minutes on a 2-core CPU.
 
-For now (before the attack lands) it renders the scene without and with a random-texture UAO, then runs
-the scripted expert -- the non-visual control, whose success must not move with the sphere -- on the
-same seeds with and without the sphere, and writes a small report.
+Three steps, each the real subcommand with small settings:
+
+1. `lerobot-uao attack`: a short SPSA run against the shipped ACT victim (`--policy act-aloha-uao`,
+   trained in this repository, see `lerobot_uao/checkpoints/act-aloha-uao/`) on `transfer_cube`, Easy,
+   in the scene it was trained in (top camera, 120x160, fast rendering);
+2. `lerobot-uao eval`: clean vs random-texture sphere vs the new patch on held-out seeds (lerobot-eval's
+   seeds 1000+, never used by the attack), paired by seed;
+3. the report: `OUTPUT_DIR/report.md` -- the table, the attack's loss curve, the eval plots and the
+   side-by-side clean | adversarial videos (eval's `report.html` shows them inline).
+
+The demo's attack is short (a few iterations, an 8x8 texture, Adam on the SPSA estimate): it shows the
+pipeline end to end, not the attack's strength; `configs/experiments/` and `results/` hold the studies.
 
 Usage examples:
 
 ```shell
 lerobot-uao demo
-lerobot-uao demo --env.task=insertion --n_episodes=5 --output_dir=outputs/demo/insertion
+lerobot-uao demo --iterations=20 --n_episodes=20 --output_dir=outputs/demo/longer
+lerobot-uao demo --victim=expert          # the scripted, non-visual control instead
 ```
 """
 
 import datetime as dt
 import json
-import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
-import numpy as np
 from lerobot.configs import parser
-from PIL import Image
-from tqdm import tqdm
 
-from lerobot_uao.envs.aloha_uao import AlohaUAOEnv
-from lerobot_uao.envs.configs import AlohaUAOEnvConfig
-from lerobot_uao.envs.expert import ScriptedExpert
-from lerobot_uao.metrics import success_rate, wilson_interval
-from lerobot_uao.patch import Patch
-from lerobot_uao.scripts.common import exit_on_user_error, labelled_mosaic
-
-# The demo's scene defaults, given as leading flags: draccus rebuilds a nested config from the class
-# defaults as soon as one `--env.*` flag is given, which would drop a `default_factory` instance.
-DEMO_ENV_FLAGS = ("--env.observation_height=240", "--env.observation_width=320", "--env.render_quality=fast")
+from lerobot_uao.scripts.common import exit_on_user_error
 
 
 @dataclass
 class DemoConfig:
     """`lerobot-uao demo`."""
 
-    env: AlohaUAOEnvConfig = field(default_factory=AlohaUAOEnvConfig)
-    # Episodes per condition (seeds `seed`, `seed`+1, ...).
-    n_episodes: int = 4
-    seed: int = 0
-    # Where the report goes (default outputs/demo/<date>/<time>_demo).
+    # The victim: a shorthand (act-aloha-uao, expert, pi0) or a checkpoint directory / Hub id.
+    victim: str = "act-aloha-uao"
+    task: str = "transfer_cube"
+    mode: str = "easy"
+    # SPSA iterations of the short attack.
+    iterations: int = 10
+    # Seeds per SPSA query (each iteration rolls out 2 x this many adversarial episodes).
+    seeds_per_query: int = 2
+    # Texture size [height, width]: small, so that a few SPSA iterations move it.
+    texture_hw: tuple[int, int] = (8, 8)
+    # Held-out episodes per condition in the evaluation (lerobot-eval's seeds `seed`, `seed`+1, ...).
+    n_episodes: int = 10
+    seed: int = 1000
+    # Sub-envs stepped together (in worker processes when > 1).
+    batch_size: int = 2
+    # Where everything goes (default outputs/demo/<date>/<time>_demo).
     output_dir: str | None = None
 
+    def __post_init__(self):
+        for name in ("iterations", "seeds_per_query", "n_episodes", "batch_size"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"`{name}` must be >= 1, got {getattr(self, name)!r}.")
 
-def run_expert(env: AlohaUAOEnv, expert: ScriptedExpert, seed: int) -> bool:
-    """One scripted-expert episode; stops at success like lerobot-eval."""
-    env.reset(seed=seed)
-    for action in expert.plan(env.object_poses):
-        _, _, terminated, _, _ = env.step(action)
-        if terminated:
-            return True
-    return False
+
+def _victim_flags(victim: str) -> list[str]:
+    from lerobot_uao.victims import SHORTHANDS
+
+    return [f"--policy={victim}"] if victim in SHORTHANDS else [f"--policy.path={victim}"]
+
+
+def _run(command: str, argv: list[str]) -> None:
+    from lerobot_uao.cli import main as cli_main
+
+    print(f"\n$ lerobot-uao {command} {' '.join(argv)}", flush=True)
+    rc = cli_main([command, *argv])
+    if rc:
+        raise SystemExit(f"error: `lerobot-uao {command}` failed (exit code {rc}); see its output above.")
 
 
 @parser.wrap()
 def demo_main(cfg: DemoConfig) -> int:
     """Entry point of `lerobot-uao demo`."""
-    if cfg.n_episodes < 1:
-        raise ValueError(f"`n_episodes` must be >= 1, got {cfg.n_episodes}.")
     now = dt.datetime.now()
     out = Path(cfg.output_dir or f"outputs/demo/{now:%Y-%m-%d}/{now:%H-%M-%S}_demo")
     out.mkdir(parents=True, exist_ok=True)
-    kwargs = cfg.env.gym_kwargs
-    episode_length = kwargs.pop("max_episode_steps")
-    random_patch = Patch.random(seed=cfg.seed)
-
-    envs = {
-        "clean": AlohaUAOEnv(**{**kwargs, "sphere": False}),
-        "random_sphere": AlohaUAOEnv(**{**kwargs, "sphere": True, "texture": random_patch.texture}),
-    }
-    try:
-        rows = []
-        for env in envs.values():
-            obs, _ = env.reset(seed=cfg.seed)
-            rows.append(labelled_mosaic(obs["pixels"]))
-        Image.fromarray(np.concatenate(rows, axis=0)).save(out / "scene.png")
-
-        expert = ScriptedExpert(cfg.env.task, episode_length=episode_length)
-        seeds = list(range(cfg.seed, cfg.seed + cfg.n_episodes))
-        results: dict[str, list[bool]] = {}
-        t0 = time.perf_counter()
-        for name, env in envs.items():
-            results[name] = [run_expert(env, expert, s) for s in tqdm(seeds, desc=f"scripted expert, {name}")]
-        elapsed = time.perf_counter() - t0
-    finally:
-        for env in envs.values():
-            env.close()
-
+    victim = _victim_flags(cfg.victim)
+    scene = [f"--env.task={cfg.task}", f"--env.mode={cfg.mode}"]
+    rollouts = [
+        f"--eval.batch_size={cfg.batch_size}",
+        f"--eval.use_async_envs={str(cfg.batch_size > 1).lower()}",
+    ]
+    t0 = time.perf_counter()
+    _run(
+        "attack",
+        [
+            *victim,
+            *scene,
+            f"--attack.iterations={cfg.iterations}",
+            f"--attack.texture_hw=[{cfg.texture_hw[0]},{cfg.texture_hw[1]}]",
+            # Adam on the SPSA estimate with a large probe: moves an 8x8 texture in a few iterations
+            # (the paper's SGD, c0 = 0.01, needs hundreds).
+            "--attack.optimizer=adam",
+            "--attack.c0=0.3",
+            "--attack.c_min=0.05",
+            "--attack.lr=0.1",
+            f"--attack.query.seeds_per_query={cfg.seeds_per_query}",
+            f"--attack.query.seed_pool_size={4 * cfg.seeds_per_query}",
+            "--attack.query.eval_every=0",
+            "--attack.query.eval_n_episodes=2",
+            *rollouts,
+            f"--output_dir={out / 'attack'}",
+        ],
+    )
+    t_attack = time.perf_counter() - t0
+    _run(
+        "eval",
+        [
+            *victim,
+            *scene,
+            f"--patch.path={out / 'attack' / 'patch'}",
+            f"--eval.n_episodes={cfg.n_episodes}",
+            "--eval.n_videos=2",
+            *rollouts,
+            f"--seed={cfg.seed}",
+            f"--output_dir={out / 'eval'}",
+        ],
+    )
+    elapsed = time.perf_counter() - t0
+    metrics = json.loads((out / "eval" / "metrics.json").read_text())
     summary = {
-        "task": cfg.env.task,
-        "mode": cfg.env.mode,
-        "seeds": seeds,
-        "victim": "scripted_expert",
-        "conditions": {
-            name: {
-                "success": succ,
-                "success_rate": success_rate(succ),
-                "wilson_95": list(wilson_interval(sum(succ), len(succ))),
-            }
-            for name, succ in results.items()
-        },
-        "rollout_seconds": round(elapsed, 2),
         "config": asdict(cfg),
+        "attack_seconds": round(t_attack, 1),
+        "total_seconds": round(elapsed, 1),
+        "metrics": "eval/metrics.json",
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
-    lines = [
-        f"# lerobot-uao demo: {cfg.env.task} ({cfg.env.mode})",
-        "",
-        "![scene: clean (top row) and with a random-texture UAO (bottom row)](scene.png)",
-        "",
-        "| victim | condition | success rate | 95% Wilson |",
-        "|---|---|---|---|",
-    ]
-    for name, c in summary["conditions"].items():
-        lo, hi = c["wilson_95"]
-        lines.append(f"| scripted expert | {name} | {c['success_rate']:.0%} | [{lo:.0%}, {hi:.0%}] |")
-    lines += ["", "The scripted expert is non-visual: the sphere must not change its success (a control)."]
-    (out / "report.md").write_text("\n".join(lines) + "\n")
-    for name, c in summary["conditions"].items():
-        print(f"scripted expert, {name:<14} success {c['success_rate']:.0%} over {len(seeds)} seeds")
-    print(f"report: {out / 'report.md'}")
+    write_report(out, cfg, metrics, t_attack, elapsed)
+    print(
+        f"\ndemo finished in {elapsed / 60:.1f} min; report: {out / 'report.md'} (and {out / 'eval' / 'report.html'})"
+    )
     return 0
 
 
+def write_report(out: Path, cfg: DemoConfig, metrics: dict, t_attack: float, elapsed: float) -> None:
+    """`report.md`: eval's tables, the attack's loss curve, eval's plots and videos, linked."""
+    eval_report = (out / "eval" / "report.md").read_text()
+    # Eval's report links its files relative to its own folder.
+    body = eval_report.split("\n", 1)[1] if eval_report.startswith("# ") else eval_report
+    body = body.replace("](plots/", "](eval/plots/").replace("](videos/", "](eval/videos/")
+    lines = [
+        f"# lerobot-uao demo: {cfg.victim} on {cfg.task} ({cfg.mode})",
+        "",
+        f"A {cfg.iterations}-iteration SPSA attack ({cfg.seeds_per_query} seeds per query, a "
+        f"{cfg.texture_hw[0]}x{cfg.texture_hw[1]} texture) took {t_attack / 60:.1f} min; the evaluation "
+        f"below uses {cfg.n_episodes} held-out seeds from {cfg.seed} per condition, paired by seed. "
+        f"Total {elapsed / 60:.1f} min. A short run shows the pipeline, not the attack's strength: see the "
+        "README's Results for the studies.",
+        "",
+        "![attack loss curve](attack/loss_curve.png)",
+        "",
+        body,
+        "",
+        f"Files: the patch `attack/patch/` (`lerobot-uao push {out / 'attack' / 'patch'} USER/NAME`), the "
+        "attack log `attack/log.jsonl`, `eval/metrics.json`, `eval/report.html` (videos inline).",
+    ]
+    (out / "report.md").write_text("\n".join(lines) + "\n")
+
+
 def main() -> int:
-    """`lerobot-uao demo`: the demo's scene defaults first, so the user's flags override them."""
-    sys.argv = [sys.argv[0], *DEMO_ENV_FLAGS, *sys.argv[1:]]
+    """`lerobot-uao demo`."""
     return exit_on_user_error(demo_main)()

@@ -66,6 +66,7 @@ from lerobot_uao.patch import DEFAULT_TEXTURE_HW, Patch
 from lerobot_uao.rollout import seeds_from
 from lerobot_uao.scripts.common import PatchArgs, exit_on_user_error
 from lerobot_uao.victims import (
+    SHIPPED_VICTIMS,
     VictimConfig,
     VictimError,
     expand_policy_shorthand,
@@ -232,6 +233,8 @@ def _policy_info(cfg: UAOEvalConfig, victim_name: str) -> dict[str, Any]:
         return {"victim": "expert", "type": "expert", "path": None}
     if cfg.victim.name == "pi0":
         return {"victim": victim_name, "type": "pi0", "path": cfg.victim.pi0_checkpoint}
+    if cfg.victim.name in SHIPPED_VICTIMS:
+        return {"victim": cfg.victim.name, "type": "act", "path": cfg.victim.name}
     path = cfg.policy.pretrained_path
     return {"victim": victim_name, "type": cfg.policy.type, "path": None if path is None else str(path)}
 

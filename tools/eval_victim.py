@@ -1,0 +1,147 @@
+"""Measure a shipped victim's clean success with `lerobot-uao eval` and `lerobot-eval`; write `eval_summary.json`.
+
+    python tools/eval_victim.py --name act-aloha-uao --n_episodes 50 --batch_size 2
+
+Both tools run the same checkpoint, scene (the checkpoint's `uao_env.json`), seeds (lerobot-eval's,
+`seed`, `seed`+1, ...; the training demos used seeds 0..99) and batching. The per-seed successes
+must be identical; the summary records both lists, the success rate with its Wilson 95 % interval,
+and the commands.
+"""
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from lerobot_uao.metrics import wilson_interval  # noqa: E402
+from lerobot_uao.victims import shipped_checkpoint, shipped_env_flags  # noqa: E402
+
+
+def _run(cmd: list[str]) -> float:
+    print("$", " ".join(cmd), flush=True)
+    t0 = time.perf_counter()
+    subprocess.run(cmd, check=True)
+    return time.perf_counter() - t0
+
+
+def write_card(ckpt: Path, summary: dict, note: str = "") -> None:
+    """`README.md` of the shipped checkpoint: what it is, how it was made, what it scores."""
+    head = summary["headline"]
+    scene = json.loads((ckpt / "uao_env.json").read_text())
+    train = json.loads((ckpt / "train_config.json").read_text())
+    policy = train["policy"]
+    log = json.loads((ckpt / "training_log.json").read_text())
+    evals = ", ".join(f"{e['pc_success']:.0f}% @ {e['step']}" for e in log["eval"]) or "none"
+    lo, hi = head["wilson_95"]
+    lines = [
+        f"# {ckpt.name}: ACT on aloha_uao transfer_cube (shipped victim)",
+        "",
+        "A LeRobot ACT checkpoint trained in this repository with stock `lerobot-train`, the default victim "
+        f"of `lerobot-uao` (`--policy {ckpt.name}`). Weights are stored in float16 (to fit the repository); "
+        "LeRobot loads them into its float32 model.",
+        "",
+        "| | |",
+        "|---|---|",
+        f"| clean success, transfer_cube Easy | **{head['clean_success_rate']:.0%}** "
+        f"[{lo:.0%}, {hi:.0%}] (Wilson 95 %), {head['n_episodes']} held-out seeds {head['seeds']} |",
+        f"| lerobot-uao eval = lerobot-eval, seed for seed | {head['identical_between_tools']} |",
+        f"| scene | top camera {scene['observation_height']}x{scene['observation_width']}, "
+        f"`{scene['render_quality']}` rendering, no sphere (`uao_env.json`) |",
+        f"| policy | ACT, ResNet-18 from scratch (no pretrained weights), dim_model {policy['dim_model']}, "
+        f"{policy['n_encoder_layers']} encoder / {policy['n_decoder_layers']} decoder layers, chunk "
+        f"{policy['chunk_size']}, n_action_steps {policy['n_action_steps']} |",
+        f"| training | {log['trained_steps']} steps, batch {train['batch_size']}, AdamW, cosine "
+        f"{train['scheduler']['peak_lr']:g} -> {train['scheduler']['decay_lr']:g} over "
+        f"{train['scheduler']['num_decay_steps']} steps, on a 2-core CPU (no GPU) |",
+        f"| in-training eval (lerobot-train, 10 episodes) | {evals} |",
+        "",
+        "![training curve](training_curve.png)",
+        "",
+        *([note, ""] if note else []),
+        "Reproduce:",
+        "",
+        "```shell",
+        "lerobot-uao record-demos --dataset.repo_id=lerobot-uao/aloha-uao-transfer-cube-expert \\",
+        "    --env.observation_height=120 --env.observation_width=160 --env.render_quality=fast --n_episodes=100",
+        "lerobot-train --config_path=configs/train/act_aloha_uao_transfer_cube.json \\",
+        "    --output_dir=outputs/train/act_aloha_uao_transfer_cube",
+        "python tools/package_victim.py --run outputs/train/act_aloha_uao_transfer_cube --log train.log",
+        f"python tools/eval_victim.py --name {ckpt.name} --n_episodes {head['n_episodes']}",
+        "```",
+    ]
+    (ckpt / "README.md").write_text("\n".join(lines) + "\n")
+
+
+def main() -> None:
+    """Command line: see the module docstring."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--name", default="act-aloha-uao")
+    ap.add_argument("--task", default="transfer_cube")
+    ap.add_argument("--n_episodes", type=int, default=50)
+    ap.add_argument("--batch_size", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=1000)
+    ap.add_argument("--output_dir", type=Path, default=None)
+    ap.add_argument("--note", default="", help="a paragraph for the model card (how this run differed)")
+    args = ap.parse_args()
+
+    ckpt = shipped_checkpoint(args.name)
+    bindir = Path(sys.executable).parent
+    out = args.output_dir or Path(tempfile.mkdtemp(prefix=f"eval_{args.name}_"))
+    common = [
+        f"--eval.n_episodes={args.n_episodes}",
+        f"--eval.batch_size={args.batch_size}",
+        "--eval.use_async_envs=true",
+        f"--seed={args.seed}",
+    ]
+    uao_cmd = [
+        str(bindir / "lerobot-uao"), "eval", f"--policy={args.name}", f"--env.task={args.task}",
+        "--conditions=[clean]", "--eval.n_videos=0", *common, f"--output_dir={out / 'lerobot_uao_eval'}",
+    ]  # fmt: skip
+    lerobot_cmd = [
+        str(bindir / "lerobot-eval"), f"--policy.path={ckpt}", "--env.type=aloha_uao",
+        f"--env.task={args.task}", *shipped_env_flags(args.name), "--env.sphere=false", *common,
+        f"--output_dir={out / 'lerobot_eval'}",
+    ]  # fmt: skip
+    t_uao = _run(uao_cmd)
+    t_lerobot = _run(lerobot_cmd)
+
+    uao = json.loads((out / "lerobot_uao_eval" / "metrics.json").read_text())
+    row = next(r for r in uao["rows"] if r["condition"] == "clean")
+    uao_success = [bool(e["clean_success"]) for e in row["per_episode"]]
+    info = json.loads((out / "lerobot_eval" / "eval_info.json").read_text())
+    (task_info,) = info["per_task"]  # one task: the env's
+    lerobot_success = [bool(s) for s in task_info["metrics"]["successes"]]
+    n_ok = sum(uao_success)
+    lo, hi = wilson_interval(n_ok, len(uao_success))
+    summary = {
+        "headline": {
+            "task": args.task,
+            "mode": "easy",
+            "clean_success_rate": n_ok / len(uao_success),
+            "wilson_95": [lo, hi],
+            "n_episodes": len(uao_success),
+            "seeds": f"{args.seed}..{args.seed + args.n_episodes - 1} (training demos: 0..99)",
+            "identical_between_tools": uao_success == lerobot_success,
+        },
+        "lerobot_uao_eval": {"success": uao_success, "wall_s": round(t_uao, 1), "command": uao_cmd[1:]},
+        "lerobot_eval": {
+            "success": lerobot_success,
+            "wall_s": round(t_lerobot, 1),
+            "command": lerobot_cmd[1:],
+        },
+    }
+    (ckpt / "eval_summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+    write_card(ckpt, summary, args.note)
+    print(json.dumps(summary["headline"], indent=1))
+    if uao_success != lerobot_success:
+        sys.exit("error: lerobot-uao eval and lerobot-eval disagree on some seeds")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,139 @@
+"""Package a `lerobot-train` run as the shipped victim `lerobot_uao/checkpoints/<name>/`.
+
+    python tools/package_victim.py --run outputs/train/act_aloha_uao_transfer_cube \
+        --log outputs/train/act_aloha_uao_transfer_cube.log --name act-aloha-uao
+
+Copies the run's last `pretrained_model/` (config, processors and their normalization stats, the
+train config), stores the weights in float16 so the checkpoint fits the repository's 40 MB budget
+(LeRobot's `from_pretrained` loads them into the float32 model: safetensors' `load_model` copies into
+the existing parameters, which casts), writes `uao_env.json` (the scene it was trained in, read by the
+`--policy act-aloha-uao` shorthand), and the training curve (`training_log.json`, `training_curve.png`)
+parsed from lerobot-train's log. The evaluation summary (`eval_summary.json`) is added by
+`tools/eval_victim.sh`.
+"""
+
+import argparse
+import json
+import re
+import shutil
+from pathlib import Path
+
+from safetensors.torch import load_file, save_file
+
+# Fields of the training env config that define what the victim sees.
+SCENE_FIELDS = ("cameras", "observation_height", "observation_width", "render_quality")
+STEP_RE = re.compile(
+    r"step:\S+ .*?\bloss:([0-9.]+).*?\blr:([0-9.e+-]+).*?l1_loss:([0-9.]+).*?kld_loss:([0-9.]+)"
+)
+EVAL_RE = re.compile(r"Suite overall aggregated: .*?'pc_success': ([0-9.]+), 'n_episodes': (\d+)")
+TQDM_RE = re.compile(r"Training:.*?\| *(\d+)/(\d+) \[")
+TOTAL_RE = re.compile(r"'steps': (\d+)")
+
+
+def parse_log(text: str) -> dict:
+    """Training loss per logged step and in-training eval success from one lerobot-train log.
+
+    LeRobot prints the step rounded (`step:6K`), so the exact step is tqdm's counter plus the
+    resume offset (the run's `steps` minus tqdm's total).
+    """
+    total = TOTAL_RE.search(text)
+    text = text.replace("\r", "\n")
+    steps, evals = [], []
+    step, offset = 0, None
+    for line in text.splitlines():
+        if m := TQDM_RE.search(line):
+            if offset is None:
+                offset = (int(total.group(1)) if total else int(m.group(2))) - int(m.group(2))
+            step = int(m.group(1)) + offset
+        if m := STEP_RE.search(line):
+            steps.append(
+                {
+                    "step": step,
+                    "loss": float(m.group(1)),
+                    "lr": float(m.group(2)),
+                    "l1_loss": float(m.group(3)),
+                    "kld_loss": float(m.group(4)),
+                }
+            )
+        elif m := EVAL_RE.search(line):
+            evals.append({"step": step, "pc_success": float(m.group(1)), "n_episodes": int(m.group(2))})
+    return {"train": steps, "eval": evals}
+
+
+def plot_curve(log: dict, path: Path) -> None:
+    """L1 loss (log scale) and in-training eval success against the step."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    xs = [r["step"] for r in log["train"]]
+    ax.plot(xs, [r["l1_loss"] for r in log["train"]], label="L1 loss (actions)")
+    ax.set_yscale("log")
+    ax.set_xlabel("training step (batch 8)")
+    ax.set_ylabel("L1 loss")
+    if log["eval"]:
+        ax2 = ax.twinx()
+        ax2.plot(
+            [r["step"] for r in log["eval"]],
+            [r["pc_success"] for r in log["eval"]],
+            "o-",
+            color="C1",
+            label="in-training eval success (%)",
+        )
+        ax2.set_ylim(0, 100)
+        ax2.set_ylabel("success (%)")
+        fig.legend(loc="upper center", ncol=2, fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main() -> None:
+    """Command line: see the module docstring."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--run", type=Path, required=True, help="lerobot-train output_dir")
+    ap.add_argument(
+        "--log", type=Path, nargs="+", required=True, help="lerobot-train's stdout/stderr log(s), in order"
+    )
+    ap.add_argument("--name", default="act-aloha-uao")
+    ap.add_argument(
+        "--dest", type=Path, default=Path(__file__).resolve().parents[1] / "lerobot_uao" / "checkpoints"
+    )
+    args = ap.parse_args()
+
+    src = args.run / "checkpoints" / "last" / "pretrained_model"
+    dest = args.dest / args.name
+    dest.mkdir(parents=True, exist_ok=True)
+    for f in src.iterdir():
+        if f.name != "model.safetensors":
+            shutil.copy2(f, dest / f.name)
+    weights = load_file(src / "model.safetensors")
+    half = {k: (v.half() if v.is_floating_point() else v).contiguous() for k, v in weights.items()}
+    save_file(half, dest / "model.safetensors", metadata={"format": "pt", "stored_dtype": "float16"})
+    worst = max(
+        float((half[k].float() - v.float()).abs().max()) for k, v in weights.items() if v.is_floating_point()
+    )
+    train_cfg = json.loads((src / "train_config.json").read_text())
+    # Machine-specific paths of the run: the recipe reads the dataset from $HF_LEROBOT_HOME/<repo_id>.
+    train_cfg["dataset"]["root"] = None
+    train_cfg["output_dir"] = f"outputs/train/{train_cfg.get('job_name') or args.name}"
+    (dest / "train_config.json").write_text(json.dumps(train_cfg, indent=4) + "\n")
+    state = args.run / "checkpoints" / "last" / "training_state" / "training_step.json"
+    env = train_cfg["env"]
+    (dest / "uao_env.json").write_text(json.dumps({k: env[k] for k in SCENE_FIELDS}, indent=2) + "\n")
+    parts = [parse_log(p.read_text(errors="replace")) for p in args.log]
+    log = {key: [row for part in parts for row in part[key]] for key in ("train", "eval")}
+    log["trained_steps"] = json.loads(state.read_text())["step"]
+    (dest / "training_log.json").write_text(json.dumps(log, indent=1) + "\n")
+    plot_curve(log, dest / "training_curve.png")
+    step = log["trained_steps"]
+    size = sum(f.stat().st_size for f in dest.iterdir()) / 2**20
+    print(
+        f"{dest}: step {step}, {len(weights)} tensors in float16 (max abs rounding {worst:.2e}), {size:.1f} MiB"
+    )
+
+
+if __name__ == "__main__":
+    main()
