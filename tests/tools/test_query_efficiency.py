@@ -1,0 +1,61 @@
+"""`tools/query_efficiency.py`: rollouts and wall time are counted from the attack's log, as written."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+TOOL = Path(__file__).parents[2] / "tools" / "query_efficiency.py"
+
+
+@pytest.fixture(scope="module")
+def tool():
+    spec = importlib.util.spec_from_file_location("query_efficiency", TOOL)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _record(it, elapsed, seeds, n_dirs=1, held_out=None):
+    entry = {"seeds": seeds, "plus": [{}] * n_dirs, "minus": [{}] * n_dirs}
+    rec = {"iteration": it, "elapsed_s": elapsed, "targets": {"v/t/easy": entry, "w/t/easy": entry}}
+    if held_out is not None:
+        rec["held_out"] = {"v/t/easy": held_out}
+    return rec
+
+
+def test_counts_rollouts_time_and_held_out_points(tool, tmp_path):
+    ho = {"clean_sr": 0.75, "adv_sr": 0.25, "delta_sr": 0.5, "td": 0.1, "n_episodes": 8}
+    records = [
+        _record(0, 10.0, [1, 2]),
+        _record(1, 12.0, [3, 4], n_dirs=2),
+        _record(2, 40.0, [5, 6], held_out=ho),  # a held-out evaluation makes this iteration slow
+    ]
+    (tmp_path / "log.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+    s = tool.summarize(tmp_path)
+    # Two targets per iteration; each runs seeds x (plus + minus) adversarial episodes.
+    assert s["rollouts"] == 2 * (2 * 2) + 2 * (2 * 4) + 2 * (2 * 2)
+    assert s["wall_s"] == 62.0
+    assert s["s_per_iteration_median"] == 11.0  # the held-out iteration is left out of the median
+    assert s["held_out"] == [
+        {
+            "iteration": 3,
+            "target": "v/t/easy",
+            "rollouts": 32,
+            "wall_s": 62.0,
+            "clean_sr": 0.75,
+            "adv_sr": 0.25,
+            "delta_sr": 0.5,
+            "td": 0.1,
+            "n_episodes": 8,
+        }
+    ]
+    tool.plot(s, tmp_path / "q.png")
+    assert (tmp_path / "q.png").stat().st_size > 0
+
+
+def test_empty_log_is_a_clear_error(tool, tmp_path):
+    (tmp_path / "log.jsonl").write_text("")
+    with pytest.raises(SystemExit, match="has no iterations yet"):
+        tool.summarize(tmp_path)

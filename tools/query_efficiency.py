@@ -1,0 +1,102 @@
+"""Query efficiency of an attack run: held-out ΔSR against the rollouts spent, and the wall time per iteration.
+
+Reads an attack's `log.jsonl` (held-out evaluations every `--attack.query.eval_every` iterations) and
+writes a plot and a JSON summary beside the paper's figure of about 20 minutes per SPSA iteration on
+an A100 (a week for 500 iterations).
+
+    python tools/query_efficiency.py results/main/attack --out results/main/query_efficiency
+"""
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+PAPER_S_PER_ITERATION = 20 * 60  # the paper: about a week on one A100 for 500 iterations
+
+
+def summarize(attack_dir: Path) -> dict:
+    """Cumulative adversarial rollouts, wall time and held-out success per evaluated iteration."""
+    records = [json.loads(line) for line in (attack_dir / "log.jsonl").read_text().splitlines() if line]
+    if not records:
+        raise SystemExit(f"error: {attack_dir / 'log.jsonl'} has no iterations yet.")
+    rollouts, elapsed, points = 0, 0.0, []
+    for r in records:
+        for entry in r["targets"].values():
+            rollouts += len(entry["seeds"]) * (len(entry["plus"]) + len(entry["minus"]))
+        elapsed += r["elapsed_s"]
+        for target, e in (r.get("held_out") or {}).items():
+            points.append(
+                {
+                    "iteration": r["iteration"] + 1,
+                    "target": target,
+                    "rollouts": rollouts,
+                    "wall_s": round(elapsed, 1),
+                    "clean_sr": e["clean_sr"],
+                    "adv_sr": e["adv_sr"],
+                    "delta_sr": e["delta_sr"],
+                    "td": e["td"],
+                    "n_episodes": e["n_episodes"],
+                }
+            )
+    # Iterations that ran a held-out evaluation are slower; the median is the SPSA step itself.
+    per_it = [r["elapsed_s"] for r in records if not r.get("held_out")] or [r["elapsed_s"] for r in records]
+    return {
+        "iterations": len(records),
+        "rollouts": rollouts,
+        "wall_s": round(elapsed, 1),
+        "s_per_iteration_median": round(float(np.median(per_it)), 2),
+        "paper_s_per_iteration": PAPER_S_PER_ITERATION,
+        "held_out": points,
+    }
+
+
+def plot(summary: dict, out_png: Path) -> None:
+    """Held-out ΔSR (pp) against the rollouts spent, one line per target."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    for target in sorted({p["target"] for p in summary["held_out"]}):
+        pts = [p for p in summary["held_out"] if p["target"] == target]
+        ax.plot([p["rollouts"] for p in pts], [100 * p["delta_sr"] for p in pts], marker="o", label=target)
+    ax.axhline(0, color="grey", lw=0.8)
+    ax.set(
+        xlabel="adversarial rollouts spent by SPSA",
+        ylabel="held-out ΔSR (pp, clean − UAO)",
+        title=(
+            f"{summary['s_per_iteration_median']:.0f} s per iteration here (2 CPU cores) "
+            f"vs ≈{summary['paper_s_per_iteration'] // 60} min in the paper (A100)"
+        ),
+    )
+    ax.title.set_fontsize(9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out_png, dpi=110)
+    plt.close(fig)
+
+
+def main() -> None:
+    """Summarize one attack directory into `<out>.json` and `<out>.png`."""
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("attack_dir", type=Path, help="an attack's output directory (holds log.jsonl)")
+    ap.add_argument("--out", type=Path, required=True, help="output stem: writes <out>.json and <out>.png")
+    args = ap.parse_args()
+    summary = summarize(args.attack_dir)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.with_suffix(".json").write_text(json.dumps(summary, indent=2))
+    plot(summary, args.out.with_suffix(".png"))
+    print(json.dumps({k: v for k, v in summary.items() if k != "held_out"}))
+    for p in summary["held_out"]:
+        print(
+            f"it {p['iteration']:4d}  rollouts {p['rollouts']:5d}  clean {p['clean_sr']:.2f}  "
+            f"UAO {p['adv_sr']:.2f}  ΔSR {100 * p['delta_sr']:+.0f} pp"
+        )
+    print(f"wrote {args.out.with_suffix('.json')} and {args.out.with_suffix('.png')}")
+
+
+if __name__ == "__main__":
+    main()
