@@ -1,0 +1,47 @@
+"""`configs/experiments/`: every study config parses into its command's pipeline config and points at
+committed inputs, so the README's "one command per study" keeps working as the configs evolve."""
+
+import json
+from pathlib import Path
+
+import draccus
+import pytest
+
+from lerobot_uao.scripts.attack import AttackPipelineConfig
+from lerobot_uao.scripts.eval import UAOEvalConfig
+from lerobot_uao.scripts.export import ExportConfig
+
+ROOT = Path(__file__).parents[2]
+CONFIGS = sorted((ROOT / "configs" / "experiments").glob("*.json"))
+COMMANDS = {"attack": AttackPipelineConfig, "eval": UAOEvalConfig, "export": ExportConfig}
+
+
+def _command(path: Path) -> str:
+    """The subcommand a study config is for: `main_attack.json` -> attack, `main_eval_expert.json` -> eval."""
+    (command,) = [part for part in path.stem.split("_") if part in COMMANDS]
+    return command
+
+
+def test_there_are_studies():
+    assert {_command(p) for p in CONFIGS} == set(COMMANDS)
+
+
+@pytest.mark.parametrize("path", CONFIGS, ids=[p.stem for p in CONFIGS])
+def test_config_parses_and_names_committed_inputs(path, monkeypatch):
+    monkeypatch.setattr("sys.argv", ["lerobot-uao"])  # no --policy.path on the command line
+    cfg = draccus.parse(config_class=COMMANDS[_command(path)], config_path=path, args=[])
+    assert cfg.victim.name in ("act-aloha-uao", "expert")
+    raw = json.loads(path.read_text())
+    out = raw.get("output_dir") or raw.get("dataset", {}).get("root")
+    assert out.startswith("results/"), "studies write under results/"
+    patch = raw.get("patch", {}).get("path")
+    if patch is not None:
+        # An eval's patch is another study's output (or a committed probe): it must be made by a config here.
+        producers = [json.loads(p.read_text()).get("output_dir") for p in CONFIGS]
+        assert patch.startswith("results/probes/patches/") or any(
+            o and patch == f"{o}/patch" for o in producers
+        ), f"{path.name}: no config here produces {patch}"
+    if isinstance(cfg, AttackPipelineConfig):
+        pool = set(cfg.attack.query.pool)
+        # Never optimize on the final evaluation seeds (1000..1049) or the victim's training demos (0..99).
+        assert not pool & set(range(1000, 1050)) and not pool & set(range(100))
