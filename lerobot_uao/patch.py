@@ -223,6 +223,23 @@ class Patch:
         texture = pixels.astype(np.float32) / np.float32(255.0)
         return cls(texture, radius_m, {"init": "png", "source": path.name, **(metadata or {})})
 
+    def resized(self, hw: tuple[int, int]) -> Patch:
+        """This patch with its texture resampled to `hw` by nearest texel (coarse-to-fine attacks).
+
+        Texel (i, j) of the result takes texel (floor(i·H/h), floor(j·W/w)) of this one, so an integer
+        upscale (1×1 → 8×8, 8×8 → 128×128) repeats each texel in a block and renders the same sphere
+        colours; a downscale keeps every k-th texel. Radius and metadata are kept.
+
+        Example:
+            >>> Patch.grey((1, 1)).resized((8, 8)).texture_hw
+            (8, 8)
+        """
+        h, w = _validate_hw(hw)
+        src_h, src_w = self.texture_hw
+        rows = np.arange(h) * src_h // h
+        cols = np.arange(w) * src_w // w
+        return Patch(self.texture[rows][:, cols], self.radius_m, dict(self.metadata))
+
     # ------------------------------------------------------------------------------------- properties
 
     @property

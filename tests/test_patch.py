@@ -126,6 +126,21 @@ def test_constructor_makes_non_contiguous_input_contiguous():
     assert Patch(source).texture.flags.c_contiguous
 
 
+def test_resized_repeats_each_texel_in_a_block_and_keeps_radius_and_metadata():
+    texture = np.array([[[1, 0, 0], [0, 1, 0]], [[0, 0, 1], [1, 1, 1]]], np.float32)  # 2x2
+    patch = Patch(texture, radius_m=0.02, metadata={"run": "coarse"})
+    up = patch.resized((4, 6))
+    assert up.texture_hw == (4, 6) and up.radius_m == 0.02 and up.metadata == {"run": "coarse"}
+    np.testing.assert_array_equal(up.texture[:2, :3], np.broadcast_to(texture[0, 0], (2, 3, 3)))
+    np.testing.assert_array_equal(up.texture[2:, 3:], np.broadcast_to(texture[1, 1], (2, 3, 3)))
+    # 1x1 -> 8x8 is the colour everywhere; a downscale keeps every k-th texel.
+    red = Patch(np.array([[[1.0, 0.0, 0.2]]], np.float32)).resized((8, 8))
+    np.testing.assert_array_equal(red.texture, np.broadcast_to([1.0, 0.0, 0.2], (8, 8, 3)).astype(np.float32))
+    np.testing.assert_array_equal(up.resized((2, 2)).texture, texture)
+    with pytest.raises(PatchError, match="hw"):
+        patch.resized((0, 4))
+
+
 def test_patch_is_immutable_and_replace_revalidates():
     patch = Patch.grey(hw=HW)
     with pytest.raises(ValueError, match="read-only"):

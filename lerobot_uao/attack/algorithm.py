@@ -158,6 +158,8 @@ class UAOAttack:
         weights: Loss weights λ1..λ4 and α, β, γ.
         query: Seeds per query and held-out evaluation.
         texture_hw: Texture size in texels (the paper's 128 x 128).
+        init_texture: Start from this ``texture_hw`` texture in [0, 1] (coarse to fine) instead of
+            SPSA's random δ_0 around grey. A resume restores δ from the checkpoint either way.
         radius_m: The sphere's radius recorded in the patch.
         config_record: The run's full config (JSON-ready); a resume must match it except
             :data:`RESUMABLE_CHANGES`.
@@ -173,6 +175,7 @@ class UAOAttack:
         weights: LossWeights | None = None,
         query: QueryConfig | None = None,
         texture_hw: tuple[int, int] = (128, 128),
+        init_texture: np.ndarray | None = None,
         radius_m: float = 0.03,
         config_record: Mapping[str, Any] | None = None,
         resume: bool = False,
@@ -191,7 +194,12 @@ class UAOAttack:
         self.texture_hw = tuple(texture_hw)
         self.radius_m = float(radius_m)
         self.config_record = dict(config_record or {})
-        self.spsa = SPSA(self.spsa_cfg, texture_hw=self.texture_hw)
+        if init_texture is not None and tuple(np.shape(init_texture)[:2]) != self.texture_hw:
+            raise AttackError(
+                f"`init_texture` is {np.shape(init_texture)[0]}x{np.shape(init_texture)[1]}, but "
+                f"`texture_hw` is {self.texture_hw[0]}x{self.texture_hw[1]}: resize it first (`Patch.resized`)."
+            )
+        self.spsa = SPSA(self.spsa_cfg, texture_hw=self.texture_hw, init_texture=init_texture)
         self._clean: dict[tuple[str, int], Any] = {}
         self._ok_seeds: dict[str, list[int]] = {}
         self._t0 = time.perf_counter()

@@ -11,6 +11,10 @@ lerobot-uao attack --policy.path=outputs/train/act/checkpoints/last/pretrained_m
     --tasks='[transfer_cube,insertion]' --modes='[easy,hard]' --env.cameras='[top]' \
     --attack.weights.traj=0.3 --attack.weights.alpha=1.0 --attack.query.seeds_per_query=4
 
+# Coarse to fine: start a 128x128 texture from a 1x1 run's patch (each texel of it becomes a block).
+lerobot-uao attack --policy act-aloha-uao --attack.texture_hw=[128,128] \
+    --attack.init_patch=outputs/attack/colour/patch --output_dir=outputs/attack/fine
+
 # Continue a run that was interrupted (same flags; `iterations` may grow).
 lerobot-uao attack --policy.path=... --output_dir=outputs/attack/act --resume=true
 
@@ -48,7 +52,7 @@ from lerobot_uao.backends import (
     expand_backend_shorthand,
 )
 from lerobot_uao.envs.configs import AlohaUAOEnvConfig
-from lerobot_uao.patch import DEFAULT_RADIUS_M
+from lerobot_uao.patch import DEFAULT_RADIUS_M, Patch, PatchError
 from lerobot_uao.scripts.common import exit_on_user_error
 from lerobot_uao.victims import (
     VictimConfig,
@@ -82,9 +86,30 @@ class AttackArgs:
     seed: int = SPSAConfig.seed
     # Texture size [height, width] in texels.
     texture_hw: list[int] = field(default_factory=lambda: [128, 128])
+    # Start from this patch directory's texture, resampled to `texture_hw` by nearest texel, instead
+    # of δ ~ U(-init_scale, init_scale) around grey: coarse to fine (a 1x1 run's colour as the start of
+    # an 8x8 or 128x128 one). Beyond the paper.
+    init_patch: str | None = None
     weights: LossWeights = field(default_factory=LossWeights)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     query: QueryConfig = field(default_factory=QueryConfig)
+
+    def init_texture(self):
+        """The starting texture from `init_patch` at `texture_hw` ((H, W, 3) float32), or None.
+
+        Raises:
+            ValueError: `init_patch` is not a readable patch directory (the message names the flag).
+        """
+        if self.init_patch is None:
+            return None
+        try:
+            patch = Patch.load(self.init_patch)
+        except (PatchError, OSError) as exc:
+            raise ValueError(
+                f"`--attack.init_patch={self.init_patch}` is not a patch directory "
+                f"(config.json + texture.safetensors, as an attack's `<output_dir>/patch`): {exc}"
+            ) from exc
+        return patch.resized(tuple(self.texture_hw)).texture
 
     def spsa_config(self) -> SPSAConfig:
         """The SPSA part as `SPSAConfig` (validated there)."""
@@ -265,6 +290,7 @@ def _attack(cfg: AttackPipelineConfig, session: BackendSession) -> int:
         weights=cfg.attack.weights,
         query=cfg.attack.query,
         texture_hw=tuple(cfg.attack.texture_hw),
+        init_texture=cfg.attack.init_texture(),
         radius_m=cfg.env.radius_m if cfg.env.radius_m is not None else DEFAULT_RADIUS_M,
         config_record=cfg.record(),
         resume=cfg.resume,

@@ -233,3 +233,46 @@ def test_cli_attack_bad_input_is_one_line(tmp_path, capsys):
     assert "radius_m" in capsys.readouterr().err
     assert main(["attack", "--env.cameras=[top]", f"--output_dir={out}"]) == 2
     assert "No victim given" in capsys.readouterr().err
+
+
+def test_cli_attack_starts_from_init_patch_resized_to_the_texture(tmp_path):
+    """Coarse to fine: a 1x1 patch seeds an 8x8 run. The expert never looks at the pixels and L_reg is
+    off, so both probes score the same, ĝ = 0, and plain SGD leaves the start exactly in place."""
+    from lerobot_uao.cli import main
+
+    # Dyadic colours: 0.5 + (c - 0.5) is exact in float32, so the start survives δ's round trip bit for bit.
+    coarse = Patch(np.array([[[0.875, 0.125, 0.25]]], np.float32)).save(tmp_path / "coarse")
+    out = tmp_path / "fine"
+    rc = main(
+        [
+            "attack",
+            *CLI,
+            "--attack.iterations=1",
+            "--attack.optimizer=sgd",
+            "--attack.weights.reg=0",
+            f"--attack.init_patch={coarse}",
+            f"--output_dir={out}",
+        ]
+    )
+    assert rc == 0
+    patch = Patch.load(out / "patch")
+    assert patch.texture_hw == (8, 8)
+    np.testing.assert_array_equal(
+        patch.texture, np.broadcast_to([0.875, 0.125, 0.25], (8, 8, 3)).astype(np.float32)
+    )
+    assert json.loads((out / "attack_config.json").read_text())["attack"]["init_patch"] == str(coarse)
+
+
+def test_cli_attack_bad_init_patch_names_the_flag(tmp_path, capsys):
+    from lerobot_uao.cli import main
+
+    missing = tmp_path / "nope"
+    assert main(["attack", *CLI, f"--attack.init_patch={missing}", f"--output_dir={tmp_path / 'x'}"]) == 2
+    assert f"`--attack.init_patch={missing}` is not a patch directory" in capsys.readouterr().err
+
+
+def test_init_texture_of_another_size_is_refused(tmp_path):
+    with pytest.raises(AttackError, match=r"`init_texture` is 2x2, but `texture_hw` is 4x4: resize it first"):
+        UAOAttack(
+            [red_blob_target()], tmp_path, texture_hw=(4, 4), init_texture=np.zeros((2, 2, 3), np.float32)
+        )
