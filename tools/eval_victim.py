@@ -39,10 +39,15 @@ def write_card(ckpt: Path, summary: dict, note: str = "") -> None:
     log = json.loads((ckpt / "training_log.json").read_text())
     evals = ", ".join(f"{e['pc_success']:.0f}% @ {e['step']}" for e in log["eval"]) or "none"
     lo, hi = head["wilson_95"]
+    cameras = scene["cameras"]
+    role = "the default victim" if ckpt.name == "act-aloha-uao" else "a shipped victim"
+    # The recipe's commands, from the run's own train config (dataset, job name, cameras).
+    camera_flag = "" if cameras == ["top"] else f" --env.cameras=[{','.join(cameras)}]"
+    job = train.get("job_name") or ckpt.name
     lines = [
         f"# {ckpt.name}: ACT on aloha_uao transfer_cube (shipped victim)",
         "",
-        "A LeRobot ACT checkpoint trained in this repository with stock `lerobot-train`, the default victim "
+        f"A LeRobot ACT checkpoint trained in this repository with stock `lerobot-train`, {role} "
         f"of `lerobot-uao` (`--policy {ckpt.name}`). Weights are stored in float16 (to fit the repository); "
         "LeRobot loads them into its float32 model.",
         "",
@@ -51,7 +56,8 @@ def write_card(ckpt: Path, summary: dict, note: str = "") -> None:
         f"| clean success, transfer_cube Easy | **{head['clean_success_rate']:.0%}** "
         f"[{lo:.0%}, {hi:.0%}] (Wilson 95 %), {head['n_episodes']} held-out seeds {head['seeds']} |",
         f"| lerobot-uao eval = lerobot-eval, seed for seed | {head['identical_between_tools']} |",
-        f"| scene | top camera {scene['observation_height']}x{scene['observation_width']}, "
+        f"| scene | {' + '.join(cameras)} camera{'s' if len(cameras) > 1 else ''} "
+        f"{scene['observation_height']}x{scene['observation_width']}, "
         f"`{scene['render_quality']}` rendering, no sphere (`uao_env.json`) |",
         f"| policy | ACT, ResNet-18 from scratch (no pretrained weights), dim_model {policy['dim_model']}, "
         f"{policy['n_encoder_layers']} encoder / {policy['n_decoder_layers']} decoder layers, chunk "
@@ -67,11 +73,13 @@ def write_card(ckpt: Path, summary: dict, note: str = "") -> None:
         "Reproduce:",
         "",
         "```shell",
-        "lerobot-uao record-demos --dataset.repo_id=lerobot-uao/aloha-uao-transfer-cube-expert \\",
-        "    --env.observation_height=120 --env.observation_width=160 --env.render_quality=fast --n_episodes=100",
-        "lerobot-train --config_path=configs/train/act_aloha_uao_transfer_cube.json \\",
-        "    --output_dir=outputs/train/act_aloha_uao_transfer_cube",
-        "python tools/package_victim.py --run outputs/train/act_aloha_uao_transfer_cube --log train.log",
+        f"lerobot-uao record-demos --dataset.repo_id={train['dataset']['repo_id']} \\",
+        f"    --env.observation_height={scene['observation_height']} "
+        f"--env.observation_width={scene['observation_width']} "
+        f"--env.render_quality={scene['render_quality']}{camera_flag} --n_episodes=100",
+        f"lerobot-train --config_path=configs/train/{job}.json \\",
+        f"    --output_dir=outputs/train/{job}",
+        f"python tools/package_victim.py --run outputs/train/{job} --log train.log --name {ckpt.name}",
         f"python tools/eval_victim.py --name {ckpt.name} --n_episodes {head['n_episodes']}",
         "```",
     ]

@@ -1,0 +1,65 @@
+"""`tools/eval_victim.py`: the model card describes the checkpoint's own scene and recipe."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).parents[2]
+TOOL = ROOT / "tools" / "eval_victim.py"
+SHIPPED = ROOT / "lerobot_uao" / "checkpoints" / "act-aloha-uao"
+
+
+@pytest.fixture(scope="module")
+def tool():
+    spec = importlib.util.spec_from_file_location("eval_victim", TOOL)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _checkpoint(tmp_path: Path, name: str, cameras: list[str]) -> Path:
+    """A checkpoint directory holding the shipped victim's card inputs, with `cameras` and a job name."""
+    ckpt = tmp_path / name
+    ckpt.mkdir()
+    train = json.loads((SHIPPED / "train_config.json").read_text())
+    train["env"]["cameras"] = cameras
+    train["job_name"] = "act_aloha_uao_transfer_cube_3cam"
+    train["dataset"]["repo_id"] = "lerobot-uao/aloha-uao-transfer-cube-expert-3cam"
+    (ckpt / "train_config.json").write_text(json.dumps(train))
+    scene = json.loads((SHIPPED / "uao_env.json").read_text()) | {"cameras": cameras}
+    (ckpt / "uao_env.json").write_text(json.dumps(scene))
+    (ckpt / "training_log.json").write_text((SHIPPED / "training_log.json").read_text())
+    return ckpt
+
+
+def test_card_of_a_three_camera_victim_names_its_cameras_and_recipe(tool, tmp_path):
+    ckpt = _checkpoint(tmp_path, "act-aloha-uao-3cam", ["top", "left_wrist", "right_wrist"])
+    summary = json.loads((SHIPPED / "eval_summary.json").read_text())
+    summary["headline"] |= {"clean_success_rate": 0.7, "wilson_95": [0.56, 0.81]}
+    tool.write_card(ckpt, summary, note="Same recipe, three cameras.")
+    card = (ckpt / "README.md").read_text()
+    assert "| scene | top + left_wrist + right_wrist cameras 120x160" in card
+    assert "**70%** [56%, 81%]" in card
+    assert "a shipped victim of `lerobot-uao` (`--policy act-aloha-uao-3cam`)" in card
+    assert "--env.cameras=[top,left_wrist,right_wrist] --n_episodes=100" in card
+    assert "--dataset.repo_id=lerobot-uao/aloha-uao-transfer-cube-expert-3cam" in card
+    assert "configs/train/act_aloha_uao_transfer_cube_3cam.json" in card
+    assert (ROOT / "configs" / "train" / "act_aloha_uao_transfer_cube_3cam.json").is_file()
+    assert "Same recipe, three cameras." in card
+
+
+def test_card_of_the_shipped_victim_is_what_it_ships_with(tool, tmp_path):
+    """Regenerating the shipped card changes nothing but the note, which the summary does not keep."""
+    ckpt = tmp_path / "act-aloha-uao"
+    ckpt.mkdir()
+    for name in ("train_config.json", "uao_env.json", "training_log.json"):
+        (ckpt / name).write_text((SHIPPED / name).read_text())
+    summary = json.loads((SHIPPED / "eval_summary.json").read_text())
+    shipped = (SHIPPED / "README.md").read_text()
+    note = next(line for line in shipped.splitlines() if line.startswith("Notes:"))
+    tool.write_card(ckpt, summary, note=note)
+    card = (ckpt / "README.md").read_text()
+    assert "the default victim of `lerobot-uao`" in card
+    assert card.replace(" --name act-aloha-uao\n", "\n") == shipped
