@@ -11,6 +11,7 @@ import pytest
 from lerobot_uao.scripts.attack import AttackPipelineConfig
 from lerobot_uao.scripts.eval import UAOEvalConfig
 from lerobot_uao.scripts.export import ExportConfig
+from lerobot_uao.victims import SHIPPED_VICTIMS
 
 ROOT = Path(__file__).parents[2]
 CONFIGS = sorted((ROOT / "configs" / "experiments").glob("*.json"))
@@ -31,17 +32,18 @@ def test_there_are_studies():
 def test_config_parses_and_names_committed_inputs(path, monkeypatch):
     monkeypatch.setattr("sys.argv", ["lerobot-uao"])  # no --policy.path on the command line
     cfg = draccus.parse(config_class=COMMANDS[_command(path)], config_path=path, args=[])
-    assert cfg.victim.name in ("act-aloha-uao", "expert")
+    assert cfg.victim.name in (*SHIPPED_VICTIMS, "expert")  # committed victims only
     raw = json.loads(path.read_text())
     out = raw.get("output_dir") or raw.get("dataset", {}).get("root")
     assert out.startswith("results/"), "studies write under results/"
-    patch = raw.get("patch", {}).get("path")
-    if patch is not None:
-        # An eval's patch is another study's output (or a committed probe): it must be made by a config here.
-        producers = [json.loads(p.read_text()).get("output_dir") for p in CONFIGS]
-        assert patch.startswith("results/probes/patches/") or any(
-            o and patch == f"{o}/patch" for o in producers
-        ), f"{path.name}: no config here produces {patch}"
+    producers = [json.loads(p.read_text()).get("output_dir") for p in CONFIGS]
+    # An eval's patch, or an attack's starting patch, is another study's output (or a committed probe):
+    # it must be made by a config here.
+    for patch in (raw.get("patch", {}).get("path"), raw.get("attack", {}).get("init_patch")):
+        if patch is not None:
+            assert patch.startswith("results/probes/patches/") or any(
+                o and patch == f"{o}/patch" for o in producers
+            ), f"{path.name}: no config here produces {patch}"
     if isinstance(cfg, AttackPipelineConfig):
         pool = set(cfg.attack.query.pool)
         # Never optimize on the final evaluation seeds (1000..1049) or the victim's training demos (0..99).
