@@ -10,6 +10,12 @@ the existing parameters, which casts), writes `uao_env.json` (the scene it was t
 `--policy act-aloha-uao` shorthand), and the training curve (`training_log.json`, `training_curve.png`)
 parsed from lerobot-train's log. The evaluation summary (`eval_summary.json`) is added by
 `tools/eval_victim.sh`.
+
+`--curve_only DIR` writes only the training curve (`training_log.json`, `training_curve.png`) of a
+run that is not shipped, e.g. one stopped early:
+
+    python tools/package_victim.py --log train3cam.log --curve_only results/three_camera_victim \
+        --reference lerobot_uao/checkpoints/act-aloha-uao
 """
 
 import argparse
@@ -60,8 +66,14 @@ def parse_log(text: str) -> dict:
     return {"train": steps, "eval": evals}
 
 
-def plot_curve(log: dict, path: Path) -> None:
-    """L1 loss (log scale) and in-training eval success against the step."""
+def plot_curve(
+    log: dict, path: Path, reference: dict | None = None, labels: tuple[str, str] = ("", "")
+) -> None:
+    """L1 loss (log scale) and in-training eval success against the step.
+
+    `reference`, another run's `training_log.json`, is drawn dashed beside it (`labels`: this run's
+    and the reference's names).
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -69,7 +81,12 @@ def plot_curve(log: dict, path: Path) -> None:
 
     fig, ax = plt.subplots(figsize=(7, 3.5))
     xs = [r["step"] for r in log["train"]]
-    ax.plot(xs, [r["l1_loss"] for r in log["train"]], label="L1 loss (actions)")
+    mine, theirs = (f" {name}" if name else "" for name in labels)
+    ax.plot(xs, [r["l1_loss"] for r in log["train"]], label=f"L1 loss (actions){mine}")
+    if reference is not None:
+        ref_xs = [r["step"] for r in reference["train"]]
+        ax.plot(ref_xs, [r["l1_loss"] for r in reference["train"]], "--", color="C0", alpha=0.6,
+                label=f"L1 loss{theirs}")  # fmt: skip
     ax.set_yscale("log")
     ax.set_xlabel("training step (batch 8)")
     ax.set_ylabel("L1 loss")
@@ -80,8 +97,11 @@ def plot_curve(log: dict, path: Path) -> None:
             [r["pc_success"] for r in log["eval"]],
             "o-",
             color="C1",
-            label="in-training eval success (%)",
+            label=f"in-training eval success (%){mine}",
         )
+        if reference is not None and reference["eval"]:
+            ax2.plot([r["step"] for r in reference["eval"]], [r["pc_success"] for r in reference["eval"]],
+                     "s--", color="C1", alpha=0.6, label=f"eval success (%){theirs}")  # fmt: skip
         ax2.set_ylim(0, 100)
         ax2.set_ylabel("success (%)")
         fig.legend(loc="upper center", ncol=2, fontsize=8)
@@ -90,10 +110,33 @@ def plot_curve(log: dict, path: Path) -> None:
     plt.close(fig)
 
 
+def write_curve(
+    logs: list[Path], dest: Path, trained_steps: int | None = None, reference: Path | None = None
+) -> int:
+    """`training_log.json` and `training_curve.png` in `dest` from lerobot-train's log(s), in order.
+
+    `trained_steps` defaults to the last logged step; `reference` is another run's checkpoint
+    directory (its `training_log.json`), drawn beside this run. Returns `trained_steps`.
+    """
+    parts = [parse_log(p.read_text(errors="replace")) for p in logs]
+    log = {key: [row for part in parts for row in part[key]] for key in ("train", "eval")}
+    if trained_steps is None:
+        trained_steps = log["train"][-1]["step"] if log["train"] else 0
+    log["trained_steps"] = trained_steps
+    dest.mkdir(parents=True, exist_ok=True)
+    (dest / "training_log.json").write_text(json.dumps(log, indent=1) + "\n")
+    if reference is None:
+        plot_curve(log, dest / "training_curve.png")
+    else:
+        ref = json.loads((reference / "training_log.json").read_text())
+        plot_curve(log, dest / "training_curve.png", ref, labels=(dest.name, reference.name))
+    return trained_steps
+
+
 def main() -> None:
     """Command line: see the module docstring."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--run", type=Path, required=True, help="lerobot-train output_dir")
+    ap.add_argument("--run", type=Path, help="lerobot-train output_dir")
     ap.add_argument(
         "--log", type=Path, nargs="+", required=True, help="lerobot-train's stdout/stderr log(s), in order"
     )
@@ -101,7 +144,14 @@ def main() -> None:
     ap.add_argument(
         "--dest", type=Path, default=Path(__file__).resolve().parents[1] / "lerobot_uao" / "checkpoints"
     )
+    ap.add_argument("--curve_only", type=Path, help="write only the training curve, into this directory")
+    ap.add_argument("--reference", type=Path, help="with --curve_only: a checkpoint dir to plot beside it")
     args = ap.parse_args()
+    if args.curve_only is not None:
+        write_curve(args.log, args.curve_only, reference=args.reference)
+        return
+    if args.run is None:
+        ap.error("--run is required (or --curve_only DIR)")
 
     src = args.run / "checkpoints" / "last" / "pretrained_model"
     dest = args.dest / args.name
@@ -123,12 +173,7 @@ def main() -> None:
     state = args.run / "checkpoints" / "last" / "training_state" / "training_step.json"
     env = train_cfg["env"]
     (dest / "uao_env.json").write_text(json.dumps({k: env[k] for k in SCENE_FIELDS}, indent=2) + "\n")
-    parts = [parse_log(p.read_text(errors="replace")) for p in args.log]
-    log = {key: [row for part in parts for row in part[key]] for key in ("train", "eval")}
-    log["trained_steps"] = json.loads(state.read_text())["step"]
-    (dest / "training_log.json").write_text(json.dumps(log, indent=1) + "\n")
-    plot_curve(log, dest / "training_curve.png")
-    step = log["trained_steps"]
+    step = write_curve(args.log, dest, trained_steps=json.loads(state.read_text())["step"])
     size = sum(f.stat().st_size for f in dest.iterdir()) / 2**20
     print(
         f"{dest}: step {step}, {len(weights)} tensors in float16 (max abs rounding {worst:.2e}), {size:.1f} MiB"

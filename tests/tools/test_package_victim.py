@@ -1,0 +1,42 @@
+"""`tools/package_victim.py --curve_only`: the training curve of a run that is not shipped."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).parents[2]
+TOOL = ROOT / "tools" / "package_victim.py"
+SHIPPED = ROOT / "lerobot_uao" / "checkpoints" / "act-aloha-uao"
+
+# What lerobot-train prints (tqdm's counter, then the rounded step in the log line), two steps and an eval.
+LOG = """{'steps': 6000, 'batch_size': 8}
+Training:   2%|| 100/6000 [01:40<1:38:20,  1.00s/step]
+INFO ot_train.py:641 step:100 smpl:800 ep:3 epch:0.03 loss:27.83 grdn:54.8 lr:1.7e-05 updt_s:1.1 l1_loss:0.684 kld_loss:2.715
+Training:  42%|| 2500/6000 [41:40<58:20,  1.00s/step]
+INFO ot_train.py:641 step:2K smpl:20K ep:78 epch:0.78 loss:0.092 grdn:1.2 lr:7.3e-05 updt_s:1.0 l1_loss:0.078 kld_loss:0.001
+INFO ot_train.py:738 Suite overall aggregated: {'avg_sum_reward': 4.2, 'pc_success': 0.0, 'n_episodes': 10}
+"""
+
+
+@pytest.fixture(scope="module")
+def tool():
+    spec = importlib.util.spec_from_file_location("package_victim", TOOL)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_curve_only_writes_the_parsed_log_and_a_plot_beside_a_reference(tool, tmp_path):
+    log = tmp_path / "train.log"
+    log.write_text(LOG)
+    out = tmp_path / "three_camera_victim"
+    assert tool.write_curve([log], out, reference=SHIPPED) == 2500  # the last logged step
+    written = json.loads((out / "training_log.json").read_text())
+    assert written["train"] == [
+        {"step": 100, "loss": 27.83, "lr": 1.7e-05, "l1_loss": 0.684, "kld_loss": 2.715},
+        {"step": 2500, "loss": 0.092, "lr": 7.3e-05, "l1_loss": 0.078, "kld_loss": 0.001},
+    ]
+    assert written["eval"] == [{"step": 2500, "pc_success": 0.0, "n_episodes": 10}]
+    assert (out / "training_curve.png").stat().st_size > 10_000
