@@ -1,6 +1,5 @@
 """`tools/compare_studies.py`: the comparison table copies each study's metrics.json row for row."""
 
-import importlib.util
 import json
 from pathlib import Path
 
@@ -10,14 +9,6 @@ import pytest
 from lerobot_uao.patch import Patch
 
 TOOL = Path(__file__).parents[2] / "tools" / "compare_studies.py"
-
-
-@pytest.fixture(scope="module")
-def tool():
-    spec = importlib.util.spec_from_file_location("compare_studies", TOOL)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def _row(condition, radius_m, adv_sr, delta_sr, td=0.1):

@@ -1,22 +1,11 @@
 """`tools/eval_victim.py`: the model card describes the checkpoint's own scene and recipe."""
 
-import importlib.util
 import json
 from pathlib import Path
-
-import pytest
 
 ROOT = Path(__file__).parents[2]
 TOOL = ROOT / "tools" / "eval_victim.py"
 SHIPPED = ROOT / "lerobot_uao" / "checkpoints" / "act-aloha-uao"
-
-
-@pytest.fixture(scope="module")
-def tool():
-    spec = importlib.util.spec_from_file_location("eval_victim", TOOL)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def _checkpoint(tmp_path: Path, name: str, cameras: list[str]) -> Path:

@@ -1,10 +1,7 @@
 """`tools/package_victim.py --curve_only`: the training curve of a run that is not shipped."""
 
-import importlib.util
 import json
 from pathlib import Path
-
-import pytest
 
 ROOT = Path(__file__).parents[2]
 TOOL = ROOT / "tools" / "package_victim.py"
@@ -18,14 +15,6 @@ Training:  42%|| 2500/6000 [41:40<58:20,  1.00s/step]
 INFO ot_train.py:641 step:2K smpl:20K ep:78 epch:0.78 loss:0.092 grdn:1.2 lr:7.3e-05 updt_s:1.0 l1_loss:0.078 kld_loss:0.001
 INFO ot_train.py:738 Suite overall aggregated: {'avg_sum_reward': 4.2, 'pc_success': 0.0, 'n_episodes': 10}
 """
-
-
-@pytest.fixture(scope="module")
-def tool():
-    spec = importlib.util.spec_from_file_location("package_victim", TOOL)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def test_curve_only_writes_the_parsed_log_and_a_plot_beside_a_reference(tool, tmp_path):

@@ -1,20 +1,11 @@
 """`tools/query_efficiency.py`: rollouts and wall time are counted from the attack's log, as written."""
 
-import importlib.util
 import json
 from pathlib import Path
 
 import pytest
 
 TOOL = Path(__file__).parents[2] / "tools" / "query_efficiency.py"
-
-
-@pytest.fixture(scope="module")
-def tool():
-    spec = importlib.util.spec_from_file_location("query_efficiency", TOOL)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def _record(it, elapsed, seeds, n_dirs=1, held_out=None):

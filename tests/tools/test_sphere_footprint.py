@@ -1,6 +1,5 @@
 """`tools/sphere_footprint.py`: the UAO's and the cube's pixel footprints come from real renders."""
 
-import importlib.util
 from pathlib import Path
 
 import numpy as np
@@ -9,14 +8,6 @@ import pytest
 from lerobot_uao.envs.aloha_uao import AlohaUAOEnv
 
 TOOL = Path(__file__).parents[2] / "tools" / "sphere_footprint.py"
-
-
-@pytest.fixture(scope="module")
-def tool():
-    spec = importlib.util.spec_from_file_location("sphere_footprint", TOOL)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def _env(radius_m):
