@@ -44,6 +44,13 @@ def write_card(ckpt: Path, summary: dict, note: str = "") -> None:
     # The recipe's commands, from the run's own train config (dataset, job name, cameras).
     camera_flag = "" if cameras == ["top"] else f" --env.cameras=[{','.join(cameras)}]"
     job = train.get("job_name") or ckpt.name
+    # A warm start (tools/warm_start.py) names its source; the recipe then widens it before training.
+    warm_file = ckpt / "warm_start.json"
+    warm = json.loads(warm_file.read_text()) if warm_file.is_file() else None
+    warm_dir = f"outputs/warm_start/{ckpt.name}"
+    backbone = (
+        "ResNet-18 without ImageNet weights" if warm else "ResNet-18 from scratch (no pretrained weights)"
+    )
     lines = [
         f"# {ckpt.name}: ACT on aloha_uao transfer_cube (shipped victim)",
         "",
@@ -59,13 +66,21 @@ def write_card(ckpt: Path, summary: dict, note: str = "") -> None:
         f"| scene | {' + '.join(cameras)} camera{'s' if len(cameras) > 1 else ''} "
         f"{scene['observation_height']}x{scene['observation_width']}, "
         f"`{scene['render_quality']}` rendering, no sphere (`uao_env.json`) |",
-        f"| policy | ACT, ResNet-18 from scratch (no pretrained weights), dim_model {policy['dim_model']}, "
+        f"| policy | ACT, {backbone}, dim_model {policy['dim_model']}, "
         f"{policy['n_encoder_layers']} encoder / {policy['n_decoder_layers']} decoder layers, chunk "
         f"{policy['chunk_size']}, n_action_steps {policy['n_action_steps']} |",
         f"| training | {log['trained_steps']} steps, batch {train['batch_size']}, AdamW, cosine "
         f"{train['scheduler']['peak_lr']:g} -> {train['scheduler']['decay_lr']:g} over "
         f"{train['scheduler']['num_decay_steps']} steps, on a 2-core CPU (no GPU) |",
         f"| in-training eval (lerobot-train, 10 episodes) | {evals} |",
+        *(
+            [
+                f"| initialization | the weights of `{Path(warm['source']).name}`, widened to "
+                f"{', '.join(k.rsplit('.', 1)[-1] for k in warm['added'])} by `tools/warm_start.py` |"
+            ]
+            if warm
+            else []
+        ),
         "",
         "![training curve](training_curve.png)",
         "",
@@ -77,7 +92,17 @@ def write_card(ckpt: Path, summary: dict, note: str = "") -> None:
         f"    --env.observation_height={scene['observation_height']} "
         f"--env.observation_width={scene['observation_width']} "
         f"--env.render_quality={scene['render_quality']}{camera_flag} --n_episodes=100",
-        f"lerobot-train --config_path=configs/train/{job}.json \\",
+        *(
+            [
+                f"python tools/warm_start.py --source {warm['source']} --repo_id {train['dataset']['repo_id']} "
+                f"--out {warm_dir}"
+            ]
+            if warm
+            else []
+        ),
+        f"lerobot-train --config_path=configs/train/{job}.json"
+        + (f" --policy.path={warm_dir}" if warm else "")
+        + " \\",
         f"    --output_dir=outputs/train/{job}",
         f"python tools/package_victim.py --run outputs/train/{job} --log train.log --name {ckpt.name}",
         f"python tools/eval_victim.py --name {ckpt.name} --n_episodes {head['n_episodes']}",

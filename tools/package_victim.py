@@ -8,7 +8,8 @@ train config), stores the weights in float16 so the checkpoint fits the reposito
 (LeRobot's `from_pretrained` loads them into the float32 model: safetensors' `load_model` copies into
 the existing parameters, which casts), writes `uao_env.json` (the scene it was trained in, read by the
 `--policy act-aloha-uao` shorthand), and the training curve (`training_log.json`, `training_curve.png`)
-parsed from lerobot-train's log. The evaluation summary (`eval_summary.json`) is added by
+parsed from lerobot-train's log. A run started from `--policy.path=` a `tools/warm_start.py` output
+keeps that output's `warm_start.json` (source and added inputs) for the model card. The evaluation summary (`eval_summary.json`) is added by
 `tools/eval_victim.sh`.
 
 `--curve_only DIR` writes only the training curve (`training_log.json`, `training_curve.png`) of a
@@ -169,6 +170,12 @@ def main() -> None:
     # Machine-specific paths of the run: the recipe reads the dataset from $HF_LEROBOT_HOME/<repo_id>.
     train_cfg["dataset"]["root"] = None
     train_cfg["output_dir"] = f"outputs/train/{train_cfg.get('job_name') or args.name}"
+    # A warm start: keep what it widened (its source and the added inputs) for the model card.
+    init = train_cfg["policy"].get("pretrained_path")
+    if init:
+        if (Path(init) / "warm_start.json").is_file():
+            shutil.copy2(Path(init) / "warm_start.json", dest / "warm_start.json")
+        train_cfg["policy"]["pretrained_path"] = f"outputs/warm_start/{args.name}"
     (dest / "train_config.json").write_text(json.dumps(train_cfg, indent=4) + "\n")
     state = args.run / "checkpoints" / "last" / "training_state" / "training_step.json"
     env = train_cfg["env"]

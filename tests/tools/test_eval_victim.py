@@ -52,3 +52,32 @@ def test_card_of_the_shipped_victim_is_what_it_ships_with(tool, tmp_path):
     card = (ckpt / "README.md").read_text()
     assert "the default victim of `lerobot-uao`" in card
     assert card.replace(" --name act-aloha-uao\n", "\n") == shipped
+
+
+def test_card_of_a_warm_started_victim_names_its_source_and_the_widening_step(tool, tmp_path):
+    ckpt = _checkpoint(tmp_path, "act-aloha-uao-3cam", ["top", "left_wrist", "right_wrist"])
+    train = json.loads((ckpt / "train_config.json").read_text())
+    train["job_name"] = "act_aloha_uao_transfer_cube_3cam_warm"
+    (ckpt / "train_config.json").write_text(json.dumps(train))
+    (ckpt / "warm_start.json").write_text(
+        json.dumps(
+            {
+                "source": "lerobot_uao/checkpoints/act-aloha-uao",
+                "added": ["observation.images.left_wrist", "observation.images.right_wrist"],
+                "kept": [],
+            }
+        )
+    )
+    tool.write_card(ckpt, json.loads((SHIPPED / "eval_summary.json").read_text()))
+    card = (ckpt / "README.md").read_text()
+    assert "| initialization | the weights of `act-aloha-uao`, widened to left_wrist, right_wrist" in card
+    assert "ResNet-18 without ImageNet weights" in card and "from scratch" not in card
+    assert (
+        "python tools/warm_start.py --source lerobot_uao/checkpoints/act-aloha-uao "
+        "--repo_id lerobot-uao/aloha-uao-transfer-cube-expert-3cam --out outputs/warm_start/act-aloha-uao-3cam"
+    ) in card
+    assert (
+        "lerobot-train --config_path=configs/train/act_aloha_uao_transfer_cube_3cam_warm.json "
+        "--policy.path=outputs/warm_start/act-aloha-uao-3cam \\" in card
+    )
+    assert (ROOT / "configs" / "train" / "act_aloha_uao_transfer_cube_3cam_warm.json").is_file()
