@@ -1,5 +1,5 @@
-"""The shipped ACT victim (`--policy act-aloha-uao`): complete, small, loads the LeRobot way, and still
-does what its committed evaluation says, seed for seed."""
+"""The shipped ACT victims (`--policy act-aloha-uao`, `--policy act-aloha-uao-3cam`): complete, small,
+load the LeRobot way, and still do what their committed evaluations say, seed for seed."""
 
 import json
 
@@ -19,7 +19,7 @@ from lerobot_uao.victims import (
     shipped_env_flags,
 )
 
-CKPT = SHIPPED_VICTIMS["act-aloha-uao"]
+NAMES = list(SHIPPED_VICTIMS)
 FILES = (
     "config.json",
     "model.safetensors",
@@ -34,18 +34,20 @@ FILES = (
 )
 
 
-def test_checkpoint_is_complete_small_and_stored_in_float16():
-    missing = [f for f in FILES if not (CKPT / f).is_file()]
+@pytest.mark.parametrize("name", NAMES)
+def test_checkpoint_is_complete_small_and_stored_in_float16(name):
+    ckpt = SHIPPED_VICTIMS[name]
+    missing = [f for f in FILES if not (ckpt / f).is_file()]
     assert not missing, f"shipped checkpoint lacks {missing}"
-    size = sum(f.stat().st_size for f in CKPT.iterdir() if f.is_file())
+    size = sum(f.stat().st_size for f in ckpt.iterdir() if f.is_file())
     assert size <= 40 * 2**20, f"{size / 2**20:.1f} MiB > 40 MiB"
-    with safe_open(CKPT / "model.safetensors", "pt") as f:
+    with safe_open(ckpt / "model.safetensors", "pt") as f:
         dtypes = {f.get_slice(k).get_dtype() for k in f.keys()}  # noqa: SIM118 (safe_open is not iterable)
     assert dtypes <= {"F16", "I64", "BOOL"}, dtypes
-    config = json.loads((CKPT / "config.json").read_text())
+    config = json.loads((ckpt / "config.json").read_text())
     assert config["type"] == "act"
     assert config["pretrained_backbone_weights"] is None  # trained from scratch: nothing downloaded
-    scene = json.loads((CKPT / "uao_env.json").read_text())
+    scene = json.loads((ckpt / "uao_env.json").read_text())
     image_keys = [k for k, ft in config["input_features"].items() if ft["type"] == "VISUAL"]
     assert image_keys == [f"observation.images.{cam}" for cam in scene["cameras"]]
     for key in image_keys:
@@ -56,8 +58,9 @@ def test_checkpoint_is_complete_small_and_stored_in_float16():
         ]
 
 
-def test_committed_evaluation_meets_the_bar_and_agrees_between_tools():
-    summary = json.loads((CKPT / "eval_summary.json").read_text())
+@pytest.mark.parametrize("name", NAMES)
+def test_committed_evaluation_meets_the_bar_and_agrees_between_tools(name):
+    summary = json.loads((SHIPPED_VICTIMS[name] / "eval_summary.json").read_text())
     head = summary["headline"]
     assert head["n_episodes"] >= 50 and head["task"] == "transfer_cube"
     assert summary["lerobot_uao_eval"]["success"] == summary["lerobot_eval"]["success"]
@@ -68,11 +71,14 @@ def test_committed_evaluation_meets_the_bar_and_agrees_between_tools():
     )
 
 
-def test_shorthand_puts_the_training_scene_first_so_user_flags_win():
-    env_flags = shipped_env_flags("act-aloha-uao")
-    assert "--env.cameras=[top]" in env_flags and "--env.render_quality=fast" in env_flags
-    argv = expand_policy_shorthand(["--env.observation_height=240", "--policy", "act-aloha-uao", "--seed=3"])
-    assert argv == [*env_flags, "--env.observation_height=240", "--victim.name=act-aloha-uao", "--seed=3"]
+@pytest.mark.parametrize(
+    ("name", "cameras"), [("act-aloha-uao", "[top]"), ("act-aloha-uao-3cam", "[top,left_wrist,right_wrist]")]
+)
+def test_shorthand_puts_the_training_scene_first_so_user_flags_win(name, cameras):
+    env_flags = shipped_env_flags(name)
+    assert f"--env.cameras={cameras}" in env_flags and "--env.render_quality=fast" in env_flags
+    argv = expand_policy_shorthand(["--env.observation_height=240", "--policy", name, "--seed=3"])
+    assert argv == [*env_flags, "--env.observation_height=240", f"--victim.name={name}", "--seed=3"]
 
 
 def test_missing_shipped_files_name_the_fix(monkeypatch, tmp_path):
@@ -83,25 +89,27 @@ def test_missing_shipped_files_name_the_fix(monkeypatch, tmp_path):
         shipped_checkpoint("nope")
 
 
-def test_loads_into_float32_and_acts():
-    scene = json.loads((CKPT / "uao_env.json").read_text())
-    victim = make_victim(VictimConfig(name="act-aloha-uao", device="cpu"), AlohaUAOEnvConfig(**scene))
+@pytest.mark.parametrize("name", NAMES)
+def test_loads_into_float32_and_acts(name):
+    scene = json.loads((SHIPPED_VICTIMS[name] / "uao_env.json").read_text())
+    victim = make_victim(VictimConfig(name=name, device="cpu"), AlohaUAOEnvConfig(**scene))
     params = list(victim.policy.parameters())
     assert {p.dtype for p in params} == {torch.float32}
     assert sum(p.numel() for p in params) > 10_000_000
 
 
 @pytest.mark.slow
-def test_reproduces_its_committed_episodes(tmp_path):
+@pytest.mark.parametrize("name", NAMES)
+def test_reproduces_its_committed_episodes(name, tmp_path):
     """`lerobot-uao eval` on the first held-out seeds gives the committed per-seed successes."""
     from lerobot_uao.cli import main as cli
 
-    summary = json.loads((CKPT / "eval_summary.json").read_text())
+    summary = json.loads((SHIPPED_VICTIMS[name] / "eval_summary.json").read_text())
     n = 4
     rc = cli(
         [
             "eval",
-            "--policy=act-aloha-uao",
+            f"--policy={name}",
             "--env.task=transfer_cube",
             "--conditions=[clean]",
             f"--eval.n_episodes={n}",
