@@ -891,6 +891,7 @@ def _env_summary(cfg: AlohaUAOEnvConfig) -> dict[str, Any]:
         "obs_type",
         "sphere_pos_m",
         "min_visible_cameras",
+        "placement_cameras",
     )
     return {k: getattr(cfg, k) for k in keys}
 

@@ -85,8 +85,11 @@ class AlohaUAOEnv(gym.Env):
         sphere_cameras: Cameras that see the sphere (default: all observed cameras).
         radius_m: Sphere radius (m); default the patch's, else 0.03 as in the paper.
         sphere_pos_m: Fixed centre (x, y, z) in m; None samples one per episode from the seed.
-        min_visible_cameras: The placement must be visible in at least this many of the sphere's
-            cameras at reset; default min(2, number of sphere cameras), the paper's 2.
+        min_visible_cameras: The placement must be visible in at least this many of the
+            `placement_cameras` at reset; default min(2, their number), the paper's 2.
+        placement_cameras: The cameras that placement rule counts (default: `sphere_cameras`). Set
+            to every observed camera, a seed's placement no longer depends on which cameras render
+            the sphere, so a visibility study can change what is seen without moving the sphere.
         texture: Initial (H, W, 3) float texture in [0, 1]; default the patch's, else mid-grey.
         patch_path: A patch directory (`lerobot_uao.patch.Patch`) giving the texture and radius.
         texture_hw: Texture size in texels.
@@ -109,6 +112,7 @@ class AlohaUAOEnv(gym.Env):
         radius_m: float | None = None,
         sphere_pos_m: Sequence[float] | None = None,
         min_visible_cameras: int | None = None,
+        placement_cameras: Sequence[str] | None = None,
         texture: np.ndarray | None = None,
         patch_path: str | None = None,
         texture_hw: tuple[int, int] = (128, 128),
@@ -141,6 +145,12 @@ class AlohaUAOEnv(gym.Env):
                 raise ValueError(
                     f"`sphere_cameras` names {cam!r}, which is not observed. Observed: {list(cameras)}"
                 )
+        placement_cameras = sphere_cameras if placement_cameras is None else tuple(placement_cameras)
+        for cam in placement_cameras:
+            if cam not in cameras:
+                raise ValueError(
+                    f"`placement_cameras` names {cam!r}, which is not observed. Observed: {list(cameras)}"
+                )
         if render_quality not in QUALITIES:
             raise ValueError(f"`render_quality` must be one of {list(QUALITIES)}, got {render_quality!r}.")
         if not 0.0 < radius_m <= 0.1:
@@ -150,11 +160,11 @@ class AlohaUAOEnv(gym.Env):
         if render_mode != "rgb_array":
             raise ValueError(f"`render_mode` must be 'rgb_array', got {render_mode!r}.")
         if min_visible_cameras is None:
-            min_visible_cameras = min(2, len(sphere_cameras))
-        if not 0 <= min_visible_cameras <= len(sphere_cameras):
+            min_visible_cameras = min(2, len(placement_cameras))
+        if not 0 <= min_visible_cameras <= len(placement_cameras):
             raise ValueError(
-                f"`min_visible_cameras` must be in [0, {len(sphere_cameras)}] (the cameras that see the "
-                f"sphere: {list(sphere_cameras)}), got {min_visible_cameras!r}."
+                f"`min_visible_cameras` must be in [0, {len(placement_cameras)}] (the cameras the "
+                f"placement counts: {list(placement_cameras)}), got {min_visible_cameras!r}."
             )
         if observation_height < 8 or observation_width < 8:
             raise ValueError(
@@ -165,6 +175,7 @@ class AlohaUAOEnv(gym.Env):
         self.mode = mode
         self.cameras = cameras
         self.sphere_cameras = sphere_cameras
+        self.placement_cameras = placement_cameras
         self.sphere_enabled = bool(sphere)
         self.base_radius_m = float(radius_m)
         self.fixed_sphere_pos_m = None if sphere_pos_m is None else np.asarray(sphere_pos_m, float).reshape(3)
@@ -340,13 +351,13 @@ class AlohaUAOEnv(gym.Env):
         raise PlacementError(
             f"No UAO placement in the workspace x∈{WORKSPACE_XY_M[0]}, y∈{WORKSPACE_XY_M[1]} m after "
             f"{max_tries} tries is visible in at least `min_visible_cameras`={self.min_visible_cameras} of "
-            f"the sphere's cameras {list(self.sphere_cameras)} and {CLEARANCE_M} m clear of the task "
-            "objects and arms. Lower `min_visible_cameras`, show the sphere to more cameras, or fix "
-            "`sphere_pos_m`."
+            f"the placement's cameras {list(self.placement_cameras)} and {CLEARANCE_M} m clear of the task "
+            "objects and arms. Lower `min_visible_cameras`, count more cameras (`placement_cameras`, "
+            "`sphere_cameras`), or fix `sphere_pos_m`."
         )
 
     def _check_placement(self, raise_error: bool) -> bool:
-        visible = self.sphere_visibility()
+        visible = {cam: self._sees_sphere(cam) for cam in self.placement_cameras}
         n_visible = sum(visible.values())
         clear = self._clear_of_scene()
         if raise_error and not clear:
@@ -359,7 +370,7 @@ class AlohaUAOEnv(gym.Env):
             raise PlacementError(
                 f"UAO at {self.sphere_pose.pos_m.round(3).tolist()} m is visible in {seen} but "
                 f"`min_visible_cameras`={self.min_visible_cameras} requires that many of "
-                f"{list(self.sphere_cameras)}. Move `sphere_pos_m` or lower `min_visible_cameras`."
+                f"{list(self.placement_cameras)}. Move `sphere_pos_m` or lower `min_visible_cameras`."
             )
         return clear and n_visible >= self.min_visible_cameras
 

@@ -50,8 +50,11 @@ class AlohaUAOEnvConfig(EnvConfig):
     radius_m: float | None = None
     # Fixed sphere centre [x, y, z] in m; unset samples a placement per episode from the seed.
     sphere_pos_m: list[float] | None = None
-    # The placement must be visible in at least this many sphere cameras at reset (default 2).
+    # The placement must be visible in at least this many placement cameras at reset (default 2).
     min_visible_cameras: int | None = None
+    # Cameras the placement rule counts (default: the sphere cameras). Every observed camera keeps a
+    # seed's placement fixed whichever cameras render the sphere (a visibility study).
+    placement_cameras: list[str] | None = None
     # Texture for the sphere: a patch directory (default: mid-grey).
     patch_path: str | None = None
     # Texture size [height, width] in texels when no patch is given (a patch brings its own).
@@ -65,7 +68,7 @@ class AlohaUAOEnvConfig(EnvConfig):
         get_task(self.task)  # raises, listing the known tasks
         if self.mode not in MODES:
             raise ValueError(f"Mode {self.mode!r} is not known. Available: {list(MODES)}")
-        for cam in [*self.cameras, *(self.sphere_cameras or [])]:
+        for cam in [*self.cameras, *(self.sphere_cameras or []), *(self.placement_cameras or [])]:
             if cam not in CAMERAS:
                 raise ValueError(f"Camera {cam!r} is not known. Available: {list(CAMERAS)}")
         if self.render_quality not in QUALITIES:
@@ -115,6 +118,7 @@ class AlohaUAOEnvConfig(EnvConfig):
             "radius_m": self.radius_m,
             "sphere_pos_m": self.sphere_pos_m,
             "min_visible_cameras": self.min_visible_cameras,
+            "placement_cameras": None if self.placement_cameras is None else list(self.placement_cameras),
             "patch_path": self.patch_path,
             "texture_hw": tuple(self.texture_hw),
             "obs_type": self.obs_type,

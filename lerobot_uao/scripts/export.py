@@ -79,6 +79,7 @@ ENV_IDENTITY_FIELDS = (
     "radius_m",
     "sphere_pos_m",
     "min_visible_cameras",
+    "placement_cameras",
 )
 
 

@@ -287,3 +287,36 @@ def test_unknown_reset_option_is_refused(make_env):
     with pytest.raises(ValueError, match=r"Unknown reset option\(s\) \['textrue'\]"):
         env.reset(seed=0, options={"textrue": None})
     env.reset(seed=0, options={"lerobot_new_rollout": True})  # LeRobot's own flag passes
+
+
+def test_placement_cameras_keep_a_seeds_placement_whichever_cameras_render_the_sphere(make_env):
+    """The visibility study's control: hide the sphere from cameras without moving it."""
+    everywhere = make_env(sphere=True, min_visible_cameras=2)
+    top_only = make_env(
+        sphere=True, sphere_cameras=("top",), placement_cameras=CAMERAS, min_visible_cameras=2
+    )
+    top_placed = make_env(sphere=True, sphere_cameras=("top",))  # the default: placed for top alone
+    moved = 0
+    for seed in range(4):
+        everywhere.reset(seed=seed)
+        _, info = top_only.reset(seed=seed)
+        top_placed.reset(seed=seed)
+        np.testing.assert_array_equal(top_only.sphere_pose.pos_m, everywhere.sphere_pose.pos_m)
+        assert list(info["sphere_visible"]) == ["top"]  # reported for the cameras that render it
+        moved += not np.array_equal(top_placed.sphere_pose.pos_m, everywhere.sphere_pose.pos_m)
+    assert moved, "placing for the top camera alone should move the sphere for some seed"
+    with pytest.raises(ValueError, match="`placement_cameras` names 'left_wrist', which is not observed"):
+        make_env(sphere=True, cameras=("top",), placement_cameras=("left_wrist",))
+    with pytest.raises(ValueError, match=r"min_visible_cameras.*placement counts: \['top'\]"):
+        make_env(
+            sphere=True, cameras=("top", "left_wrist"), placement_cameras=("top",), min_visible_cameras=2
+        )
+
+
+def test_env_config_checks_and_passes_placement_cameras():
+    from lerobot_uao.envs import AlohaUAOEnvConfig
+
+    cfg = AlohaUAOEnvConfig(placement_cameras=["top", "left_wrist"])
+    assert cfg.gym_kwargs["placement_cameras"] == ["top", "left_wrist"]
+    with pytest.raises(ValueError, match="Camera 'cam_high' is not known"):
+        AlohaUAOEnvConfig(placement_cameras=["cam_high"])
