@@ -29,9 +29,11 @@ the sphere): `all` every observed camera (all three by default), `two` top + lef
 wrist only (the single-camera case beside `top`), `top` the top camera only, `wrists` both wrists.
 A preset's cameras must be observed (`--env.cameras`). The sphere's placement is drawn from the seed
 but must be visible in at least `min(2, len(sphere_cameras))` of the preset's cameras, so presets
-place the sphere differently for the same seed. For `wrists` that asks both wrist cameras to see it at
-reset, which no placement allows for some seeds; `--env.min_visible_cameras=1` (what
-`configs/experiments/visibility_colour_eval.json` uses) asks one camera the sphere is shown to.
+place the sphere differently for the same seed; `--env.placement_cameras=[top,left_wrist,right_wrist]`
+makes the rule count those cameras instead, which keeps a seed's placement across presets. For
+`wrists` the default asks both wrist cameras to see it at reset, which no placement allows for some
+seeds; `--env.min_visible_cameras=1` (what `configs/experiments/visibility_colour_eval.json` uses)
+asks one.
 
 metrics.json (:func:`write_metrics_json`), format `lerobot-uao-eval`, version `1`::
 

@@ -9,8 +9,8 @@ train config), stores the weights in float16 so the checkpoint fits the reposito
 the existing parameters, which casts), writes `uao_env.json` (the scene it was trained in, read by the
 `--policy act-aloha-uao` shorthand), and the training curve (`training_log.json`, `training_curve.png`)
 parsed from lerobot-train's log. A run started from `--policy.path=` a `tools/warm_start.py` output
-keeps that output's `warm_start.json` (source and added inputs) for the model card. The evaluation summary (`eval_summary.json`) is added by
-`tools/eval_victim.sh`.
+keeps that output's `warm_start.json` (source and added inputs) for the model card. The evaluation
+summary (`eval_summary.json`) is added by `tools/eval_victim.py`.
 
 `--curve_only DIR` writes only the training curve (`training_log.json`, `training_curve.png`) of a
 run that is not shipped, e.g. one stopped early:

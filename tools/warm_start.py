@@ -49,13 +49,14 @@ def widen(source: Path, features: dict, stats: dict, out: Path) -> dict:
     """
     import torch
     from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.configs.types import FeatureType
     from lerobot.policies.factory import get_policy_class, make_pre_post_processors
     from lerobot.utils.constants import ACTION
     from lerobot.utils.feature_utils import dataset_to_policy_features
 
     cfg = PreTrainedConfig.from_pretrained(str(source))
     new = dataset_to_policy_features(features)
-    new_inputs = {k: f for k, f in new.items() if k != ACTION and f.type.name != "ACTION"}
+    new_inputs = {k: f for k, f in new.items() if f.type is not FeatureType.ACTION}  # as make_policy
     if ACTION not in new or tuple(new[ACTION].shape) != tuple(cfg.output_features[ACTION].shape):
         raise WarmStartError(
             f"The dataset's action {getattr(new.get(ACTION), 'shape', None)} differs from the source's "

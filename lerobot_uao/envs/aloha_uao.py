@@ -303,7 +303,10 @@ class AlohaUAOEnv(gym.Env):
 
     def sphere_visibility(self) -> dict[str, bool]:
         """Whether the sphere's centre is in view and unoccluded, per camera the sphere is shown to."""
-        return {cam: self._sees_sphere(cam) for cam in self.sphere_cameras}
+        return self._visibility(self.sphere_cameras)
+
+    def _visibility(self, cameras: Sequence[str]) -> dict[str, bool]:
+        return {cam: self._sees_sphere(cam) for cam in cameras}
 
     def _sees_sphere(self, cam: str) -> bool:
         m, d = self.model, self.data
@@ -357,7 +360,7 @@ class AlohaUAOEnv(gym.Env):
         )
 
     def _check_placement(self, raise_error: bool) -> bool:
-        visible = {cam: self._sees_sphere(cam) for cam in self.placement_cameras}
+        visible = self._visibility(self.placement_cameras)
         n_visible = sum(visible.values())
         clear = self._clear_of_scene()
         if raise_error and not clear:

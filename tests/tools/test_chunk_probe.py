@@ -8,7 +8,7 @@ import pytest
 
 from lerobot_uao.envs import AlohaUAOEnvConfig
 from lerobot_uao.envs.expert import ScriptedExpert
-from lerobot_uao.victims import SHIPPED_VICTIMS, VictimConfig, make_victim
+from lerobot_uao.victims import VictimConfig, make_victim
 
 TOOL = Path(__file__).parents[2] / "tools" / "chunk_probe.py"
 ENV = AlohaUAOEnvConfig(cameras=["top"], observation_height=120, observation_width=160, render_quality="fast")
@@ -43,11 +43,10 @@ def test_the_shipped_victim_follows_the_cube(tool, env):
     result = tool.probe(victim, env, ScriptedExpert("transfer_cube"), list(range(5)), steps=100, at=99)
     assert result["policy_spread"] > 0.5 * result["expert_spread"]
     assert result["corr"]["waist"] > 0.9 and result["mean_abs_gap"] < 0.05
-    assert SHIPPED_VICTIMS["act-aloha-uao"].is_dir()
 
 
 def test_too_few_seeds_or_a_step_outside_the_chunk_is_refused(tool, env):
-    with pytest.raises(ValueError, match="at least|>= 3 seeds"):
+    with pytest.raises(ValueError, match=">= 3 seeds"):
         tool.probe(AverageReach(), env, ScriptedExpert("transfer_cube"), [0, 1], steps=10, at=5)
     with pytest.raises(ValueError, match="at < steps"):
         tool.probe(AverageReach(), env, ScriptedExpert("transfer_cube"), [0, 1, 2], steps=10, at=10)
