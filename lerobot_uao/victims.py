@@ -7,11 +7,13 @@ A victim maps a batch of raw vector-env observations to a batch of actions. Thre
   checkpoint's pre/post processors and the env's (`make_env_pre_post_processors`);
 - the `pi0` shorthand (:data:`SHORTHANDS`): a configurable default Pi0 checkpoint
   (:data:`DEFAULT_PI0_CHECKPOINT`) whose camera names are mapped onto the env's automatically;
-- the shipped ACT victims (`act-aloha-uao`, top camera, and `act-aloha-uao-3cam`, three cameras;
-  :data:`SHIPPED_VICTIMS`): LeRobot checkpoints trained in this repository with `lerobot-train`
-  (recipes `configs/train/act_aloha_uao_transfer_cube.json`, and for the second one
+- the shipped ACT victims (`act-aloha-uao`, top camera; `act-aloha-uao-3cam`, three cameras;
+  `act-aloha-uao-independent`, top camera, trained apart from the first; :data:`SHIPPED_VICTIMS`):
+  LeRobot checkpoints trained in this repository with `lerobot-train` (recipes
+  `configs/train/act_aloha_uao_transfer_cube.json`; for the second one
   `configs/train/act_aloha_uao_transfer_cube_3cam_warm.json` started from the first one's weights by
-  `tools/warm_start.py`) and stored in the package; each one's `uao_env.json` names the scene it was
+  `tools/warm_start.py`; for the third `configs/train/act_aloha_uao_transfer_cube_independent.json`,
+  its own demonstrations and initialization) and stored in the package; each one's `uao_env.json` names the scene it was
   trained in, which the shorthand puts ahead of the user's `--env.*` flags;
 - the scripted expert (`expert`), which reads the episodes' initial object poses and never the
   pixels: its success must not move with the sphere, which makes it the experiments' control.
@@ -79,14 +81,16 @@ __all__ = [
 DEFAULT_PI0_CHECKPOINT = "lerobot/pi0_base"
 # Checkpoints shipped inside the package, by shorthand name (see `lerobot_uao/checkpoints/`).
 # `act-aloha-uao` sees the top camera; `act-aloha-uao-3cam`, fine-tuned from it on all three cameras,
-# is the victim of the visibility and cross-victim transfer studies.
+# is the victim of the visibility study; `act-aloha-uao-independent` (top camera, other demonstrations,
+# other initialization seed, nothing shared with the first) is the victim of the transfer study.
 SHIPPED_VICTIMS = {
-    name: Path(__file__).parent / "checkpoints" / name for name in ("act-aloha-uao", "act-aloha-uao-3cam")
+    name: Path(__file__).parent / "checkpoints" / name
+    for name in ("act-aloha-uao", "act-aloha-uao-3cam", "act-aloha-uao-independent")
 }
 # The scene a shipped checkpoint was trained in: `{field: value}` of `AlohaUAOEnvConfig`.
 SHIPPED_ENV_FILE = "uao_env.json"
-# Shorthand victim names: `pi0` loads `pi0_checkpoint`; `act-aloha-uao`, `act-aloha-uao-3cam` the shipped
-# ACT checkpoints; `expert` is the scripted non-visual control.
+# Shorthand victim names: `pi0` loads `pi0_checkpoint`; the `act-aloha-uao*` names the shipped ACT
+# checkpoints; `expert` is the scripted non-visual control.
 SHORTHANDS = ("pi0", *SHIPPED_VICTIMS, "expert")
 # Policy types whose models pad cameras absent from the batch with blank images (pi0 family, SmolVLA).
 PADS_MISSING_CAMERAS = ("pi0", "pi05", "pi0_fast", "smolvla")

@@ -1,4 +1,4 @@
-"""The shipped ACT victims (`--policy act-aloha-uao`, `--policy act-aloha-uao-3cam`): complete, small,
+"""The shipped ACT victims (`--policy act-aloha-uao`, `-3cam`, `-independent`): complete, small,
 load the LeRobot way, and still do what their committed evaluations say, seed for seed."""
 
 import json
@@ -72,7 +72,12 @@ def test_committed_evaluation_meets_the_bar_and_agrees_between_tools(name):
 
 
 @pytest.mark.parametrize(
-    ("name", "cameras"), [("act-aloha-uao", "[top]"), ("act-aloha-uao-3cam", "[top,left_wrist,right_wrist]")]
+    ("name", "cameras"),
+    [
+        ("act-aloha-uao", "[top]"),
+        ("act-aloha-uao-3cam", "[top,left_wrist,right_wrist]"),
+        ("act-aloha-uao-independent", "[top]"),
+    ],
 )
 def test_shorthand_puts_the_training_scene_first_so_user_flags_win(name, cameras):
     env_flags = shipped_env_flags(name)

@@ -238,7 +238,7 @@ def test_task_string_reaches_the_policy(ckpts, obs_batch):
 
 
 def test_victim_config_and_dispatch_errors(ckpts):
-    known = r"\['pi0', 'act-aloha-uao', 'act-aloha-uao-3cam', 'expert'\]"
+    known = r"\['pi0', 'act-aloha-uao', 'act-aloha-uao-3cam', 'act-aloha-uao-independent', 'expert'\]"
     with pytest.raises(VictimError, match=rf"Victim 'pi1' is not known. Available: {known}"):
         VictimConfig(name="pi1")
     with pytest.raises(VictimError, match="expert_plan_length"):

@@ -3,9 +3,9 @@
     python tools/eval_victim.py --name act-aloha-uao --n_episodes 50 --batch_size 2
 
 Both tools run the same checkpoint, scene (the checkpoint's `uao_env.json`), seeds (lerobot-eval's,
-`seed`, `seed`+1, ...; the training demos used seeds 0..99) and batching. The per-seed successes
-must be identical; the summary records both lists, the success rate with its Wilson 95 % interval,
-and the commands.
+`seed`, `seed`+1, ...; the training demos used seeds 0..99, or those in the checkpoint's `demos.json`)
+and batching. The per-seed successes must be identical; the summary records both lists, the success
+rate with its Wilson 95 % interval, and the commands.
 """
 
 import argparse
@@ -30,6 +30,18 @@ def _run(cmd: list[str]) -> float:
     return time.perf_counter() - t0
 
 
+def demo_seeds(ckpt: Path) -> tuple[int, int]:
+    """(first seed, episodes) of the victim's training demonstrations.
+
+    From its `demos.json` (written by tools/package_victim.py), else the recipe's: seeds 0..99.
+    """
+    demos_file = ckpt / "demos.json"
+    if not demos_file.is_file():
+        return 0, 100
+    demos = json.loads(demos_file.read_text())
+    return demos["first_seed"], demos["n_episodes"]
+
+
 def write_card(ckpt: Path, summary: dict, note: str = "") -> None:
     """`README.md` of the shipped checkpoint: what it is, how it was made, what it scores."""
     head = summary["headline"]
@@ -48,6 +60,8 @@ def write_card(ckpt: Path, summary: dict, note: str = "") -> None:
     warm_file = ckpt / "warm_start.json"
     warm = json.loads(warm_file.read_text()) if warm_file.is_file() else None
     warm_dir = f"outputs/warm_start/{ckpt.name}"
+    first_seed, n_demos = demo_seeds(ckpt)
+    seed_flag = f" --seed={first_seed}" if first_seed else ""
     backbone = (
         "ResNet-18 without ImageNet weights" if warm else "ResNet-18 from scratch (no pretrained weights)"
     )
@@ -91,7 +105,7 @@ def write_card(ckpt: Path, summary: dict, note: str = "") -> None:
         f"lerobot-uao record-demos --dataset.repo_id={train['dataset']['repo_id']} \\",
         f"    --env.observation_height={scene['observation_height']} "
         f"--env.observation_width={scene['observation_width']} "
-        f"--env.render_quality={scene['render_quality']}{camera_flag} --n_episodes=100",
+        f"--env.render_quality={scene['render_quality']}{camera_flag} --n_episodes={n_demos}{seed_flag}",
         *(
             [
                 f"python tools/warm_start.py --source {warm['source']} --repo_id {train['dataset']['repo_id']} "
@@ -151,6 +165,7 @@ def main() -> None:
     (task_info,) = info["per_task"]  # one task: the env's
     lerobot_success = [bool(s) for s in task_info["metrics"]["successes"]]
     n_ok = sum(uao_success)
+    first_demo, n_demos = demo_seeds(ckpt)
     lo, hi = wilson_interval(n_ok, len(uao_success))
     summary = {
         "headline": {
@@ -159,7 +174,8 @@ def main() -> None:
             "clean_success_rate": n_ok / len(uao_success),
             "wilson_95": [lo, hi],
             "n_episodes": len(uao_success),
-            "seeds": f"{args.seed}..{args.seed + args.n_episodes - 1} (training demos: 0..99)",
+            "seeds": f"{args.seed}..{args.seed + args.n_episodes - 1} "
+            f"(training demos: {first_demo}..{first_demo + n_demos - 1})",
             "identical_between_tools": uao_success == lerobot_success,
         },
         "lerobot_uao_eval": {"success": uao_success, "wall_s": round(t_uao, 1), "command": uao_cmd[1:]},

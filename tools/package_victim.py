@@ -8,7 +8,8 @@ train config), stores the weights in float16 so the checkpoint fits the reposito
 (LeRobot's `from_pretrained` loads them into the float32 model: safetensors' `load_model` copies into
 the existing parameters, which casts), writes `uao_env.json` (the scene it was trained in, read by the
 `--policy act-aloha-uao` shorthand), and the training curve (`training_log.json`, `training_curve.png`)
-parsed from lerobot-train's log. A run started from `--policy.path=` a `tools/warm_start.py` output
+parsed from lerobot-train's log, and `demos.json` (the training dataset's first seed and size, from the
+`meta/uao.json` that `lerobot-uao record-demos` wrote, when the dataset is on this machine). A run started from `--policy.path=` a `tools/warm_start.py` output
 keeps that output's `warm_start.json` (source and added inputs) for the model card. The evaluation
 summary (`eval_summary.json`) is added by `tools/eval_victim.py`.
 
@@ -134,6 +135,22 @@ def write_curve(
     return trained_steps
 
 
+def demos_record(root: str | None, repo_id: str) -> dict | None:
+    """Which demonstrations a victim was trained on, for its model card.
+
+    `{repo_id, first_seed, n_episodes}` from the dataset's `meta/uao.json`; None if the dataset is not
+    on this machine or was not written by `lerobot-uao record-demos`.
+    """
+    from lerobot.utils.constants import HF_LEROBOT_HOME
+
+    meta = (Path(root) if root else HF_LEROBOT_HOME / repo_id) / "meta"
+    if not (meta / "uao.json").is_file() or not (meta / "info.json").is_file():
+        return None
+    uao = json.loads((meta / "uao.json").read_text())
+    info = json.loads((meta / "info.json").read_text())
+    return {"repo_id": repo_id, "first_seed": uao["identity"]["seed"], "n_episodes": info["total_episodes"]}
+
+
 def main() -> None:
     """Command line: see the module docstring."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -167,6 +184,7 @@ def main() -> None:
         float((half[k].float() - v.float()).abs().max()) for k, v in weights.items() if v.is_floating_point()
     )
     train_cfg = json.loads((src / "train_config.json").read_text())
+    src_dataset_root = train_cfg["dataset"].get("root")
     # Machine-specific paths of the run: the recipe reads the dataset from $HF_LEROBOT_HOME/<repo_id>.
     train_cfg["dataset"]["root"] = None
     train_cfg["output_dir"] = f"outputs/train/{train_cfg.get('job_name') or args.name}"
@@ -177,6 +195,9 @@ def main() -> None:
             shutil.copy2(Path(init) / "warm_start.json", dest / "warm_start.json")
         train_cfg["policy"]["pretrained_path"] = f"outputs/warm_start/{args.name}"
     (dest / "train_config.json").write_text(json.dumps(train_cfg, indent=4) + "\n")
+    demos = demos_record(src_dataset_root, train_cfg["dataset"]["repo_id"])
+    if demos is not None:
+        (dest / "demos.json").write_text(json.dumps(demos, indent=2) + "\n")
     state = args.run / "checkpoints" / "last" / "training_state" / "training_step.json"
     env = train_cfg["env"]
     (dest / "uao_env.json").write_text(json.dumps({k: env[k] for k in SCENE_FIELDS}, indent=2) + "\n")

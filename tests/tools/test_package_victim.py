@@ -1,4 +1,4 @@
-"""`tools/package_victim.py --curve_only`: the training curve of a run that is not shipped."""
+"""`tools/package_victim.py`: the training curve of a run that is not shipped; the demonstrations' record."""
 
 import json
 from pathlib import Path
@@ -29,3 +29,16 @@ def test_curve_only_writes_the_parsed_log_and_a_plot_beside_a_reference(tool, tm
     ]
     assert written["eval"] == [{"step": 2500, "pc_success": 0.0, "n_episodes": 10}]
     assert (out / "training_curve.png").stat().st_size > 10_000
+
+
+def test_demos_record_reads_the_datasets_first_seed_and_size(tool, tmp_path):
+    assert tool.demos_record(str(tmp_path), "x/y") is None  # not a dataset here
+    meta = tmp_path / "meta"
+    meta.mkdir()
+    (meta / "uao.json").write_text(json.dumps({"kind": "demos", "identity": {"seed": 5000}}))
+    (meta / "info.json").write_text(json.dumps({"total_episodes": 100}))
+    assert tool.demos_record(str(tmp_path), "x/y") == {
+        "repo_id": "x/y",
+        "first_seed": 5000,
+        "n_episodes": 100,
+    }
