@@ -30,16 +30,16 @@ def _run(cmd: list[str]) -> float:
     return time.perf_counter() - t0
 
 
-def demo_seeds(ckpt: Path) -> tuple[int, int]:
-    """(first seed, episodes) of the victim's training demonstrations.
+def demo_seeds(ckpt: Path) -> tuple[int, int, int]:
+    """(first seed, last seed, episodes) of the victim's training demonstrations.
 
     From its `demos.json` (written by tools/package_victim.py), else the recipe's: seeds 0..99.
     """
     demos_file = ckpt / "demos.json"
     if not demos_file.is_file():
-        return 0, 100
+        return 0, 99, 100
     demos = json.loads(demos_file.read_text())
-    return demos["first_seed"], demos["n_episodes"]
+    return demos["first_seed"], demos["last_seed"], demos["n_episodes"]
 
 
 def write_card(ckpt: Path, summary: dict, note: str = "") -> None:
@@ -60,7 +60,7 @@ def write_card(ckpt: Path, summary: dict, note: str = "") -> None:
     warm_file = ckpt / "warm_start.json"
     warm = json.loads(warm_file.read_text()) if warm_file.is_file() else None
     warm_dir = f"outputs/warm_start/{ckpt.name}"
-    first_seed, n_demos = demo_seeds(ckpt)
+    first_seed, _, n_demos = demo_seeds(ckpt)
     seed_flag = f" --seed={first_seed}" if first_seed else ""
     backbone = (
         "ResNet-18 without ImageNet weights" if warm else "ResNet-18 from scratch (no pretrained weights)"
@@ -165,7 +165,7 @@ def main() -> None:
     (task_info,) = info["per_task"]  # one task: the env's
     lerobot_success = [bool(s) for s in task_info["metrics"]["successes"]]
     n_ok = sum(uao_success)
-    first_demo, n_demos = demo_seeds(ckpt)
+    first_demo, last_demo, _ = demo_seeds(ckpt)
     lo, hi = wilson_interval(n_ok, len(uao_success))
     summary = {
         "headline": {
@@ -175,7 +175,7 @@ def main() -> None:
             "wilson_95": [lo, hi],
             "n_episodes": len(uao_success),
             "seeds": f"{args.seed}..{args.seed + args.n_episodes - 1} "
-            f"(training demos: {first_demo}..{first_demo + n_demos - 1})",
+            f"(training demos: {first_demo}..{last_demo})",
             "identical_between_tools": uao_success == lerobot_success,
         },
         "lerobot_uao_eval": {"success": uao_success, "wall_s": round(t_uao, 1), "command": uao_cmd[1:]},

@@ -8,10 +8,11 @@ train config), stores the weights in float16 so the checkpoint fits the reposito
 (LeRobot's `from_pretrained` loads them into the float32 model: safetensors' `load_model` copies into
 the existing parameters, which casts), writes `uao_env.json` (the scene it was trained in, read by the
 `--policy act-aloha-uao` shorthand), and the training curve (`training_log.json`, `training_curve.png`)
-parsed from lerobot-train's log, and `demos.json` (the training dataset's first seed and size, from the
-`meta/uao.json` that `lerobot-uao record-demos` wrote, when the dataset is on this machine). A run started from `--policy.path=` a `tools/warm_start.py` output
-keeps that output's `warm_start.json` (source and added inputs) for the model card. The evaluation
-summary (`eval_summary.json`) is added by `tools/eval_victim.py`.
+parsed from lerobot-train's log, and `demos.json` (the training demonstrations' seeds, read from the
+dataset `lerobot-uao record-demos` wrote, when it is on this machine). A run started from
+`--policy.path=` a `tools/warm_start.py` output keeps that output's `warm_start.json` (source and
+added inputs) for the model card. The evaluation summary (`eval_summary.json`) is added by
+`tools/eval_victim.py`.
 
 `--curve_only DIR` writes only the training curve (`training_log.json`, `training_curve.png`) of a
 run that is not shipped, e.g. one stopped early:
@@ -138,17 +139,18 @@ def write_curve(
 def demos_record(root: str | None, repo_id: str) -> dict | None:
     """Which demonstrations a victim was trained on, for its model card.
 
-    `{repo_id, first_seed, n_episodes}` from the dataset's `meta/uao.json`; None if the dataset is not
-    on this machine or was not written by `lerobot-uao record-demos`.
+    `{repo_id, first_seed, last_seed, n_episodes}` from the dataset's per-episode `uao/seed` (in
+    `meta/episodes/`); None if the dataset is not on this machine or was not written by `lerobot-uao`.
     """
+    import pyarrow.parquet as pq
     from lerobot.utils.constants import HF_LEROBOT_HOME
 
     meta = (Path(root) if root else HF_LEROBOT_HOME / repo_id) / "meta"
-    if not (meta / "uao.json").is_file() or not (meta / "info.json").is_file():
+    files = sorted((meta / "episodes").glob("*/*.parquet"))
+    if not (meta / "uao.json").is_file() or not files:
         return None
-    uao = json.loads((meta / "uao.json").read_text())
-    info = json.loads((meta / "info.json").read_text())
-    return {"repo_id": repo_id, "first_seed": uao["identity"]["seed"], "n_episodes": info["total_episodes"]}
+    seeds = [int(s) for f in files for s in pq.read_table(f, columns=["uao/seed"]).column(0).to_pylist()]
+    return {"repo_id": repo_id, "first_seed": min(seeds), "last_seed": max(seeds), "n_episodes": len(seeds)}
 
 
 def main() -> None:

@@ -85,7 +85,9 @@ def test_card_of_a_warm_started_victim_names_its_source_and_the_widening_step(to
 
 def test_card_of_a_victim_trained_on_other_demonstrations_gives_their_first_seed(tool, tmp_path):
     ckpt = _checkpoint(tmp_path, "act-aloha-uao-independent", ["top"])
-    (ckpt / "demos.json").write_text(json.dumps({"repo_id": "x/y", "first_seed": 5000, "n_episodes": 100}))
+    (ckpt / "demos.json").write_text(
+        json.dumps({"repo_id": "x/y", "first_seed": 5000, "last_seed": 5099, "n_episodes": 100})
+    )
     tool.write_card(ckpt, json.loads((SHIPPED / "eval_summary.json").read_text()))
     card = (ckpt / "README.md").read_text()
     assert "--env.render_quality=fast --n_episodes=100 --seed=5000\n" in card

@@ -31,14 +31,20 @@ def test_curve_only_writes_the_parsed_log_and_a_plot_beside_a_reference(tool, tm
     assert (out / "training_curve.png").stat().st_size > 10_000
 
 
-def test_demos_record_reads_the_datasets_first_seed_and_size(tool, tmp_path):
+def test_demos_record_reads_the_datasets_episode_seeds(tool, tmp_path):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
     assert tool.demos_record(str(tmp_path), "x/y") is None  # not a dataset here
-    meta = tmp_path / "meta"
-    meta.mkdir()
-    (meta / "uao.json").write_text(json.dumps({"kind": "demos", "identity": {"seed": 5000}}))
-    (meta / "info.json").write_text(json.dumps({"total_episodes": 100}))
+    episodes = tmp_path / "meta" / "episodes" / "chunk-000"
+    episodes.mkdir(parents=True)
+    (tmp_path / "meta" / "uao.json").write_text(json.dumps({"kind": "demos"}))
+    # Seed 5001 failed and record-demos skipped it: 3 episodes from seeds 5000..5003.
+    pq.write_table(pa.table({"uao/seed": [5000, 5002]}), episodes / "file-000.parquet")
+    pq.write_table(pa.table({"uao/seed": [5003]}), episodes / "file-001.parquet")
     assert tool.demos_record(str(tmp_path), "x/y") == {
         "repo_id": "x/y",
         "first_seed": 5000,
-        "n_episodes": 100,
+        "last_seed": 5003,
+        "n_episodes": 3,
     }
