@@ -45,15 +45,14 @@ def agreement(a: dict[int, tuple[bool, bool]], b: dict[int, tuple[bool, bool]]) 
     if set(a) != set(b):
         raise SystemExit(f"the evaluations cover different seeds ({len(set(a) ^ set(b))} differ)")
     seeds = sorted(a)
+    adv_a, adv_b = [a[s][1] for s in seeds], [b[s][1] for s in seeds]
     broken_a = {s for s in seeds if a[s][0] and not a[s][1]}
     broken_b = {s for s in seeds if b[s][0] and not b[s][1]}
     return {
         "n_seeds": len(seeds),
         "broken": {"a": sorted(broken_a), "b": sorted(broken_b), "both": sorted(broken_a & broken_b)},
-        "adv_failure_rate": {
-            v: sum(not o[s][1] for s in seeds) / len(seeds) for v, o in (("a", a), ("b", b))
-        },
-        "agreement": _kappa([a[s][1] for s in seeds], [b[s][1] for s in seeds]),
+        "adv_failure_rate": {"a": adv_a.count(False) / len(seeds), "b": adv_b.count(False) / len(seeds)},
+        "agreement": _kappa(adv_a, adv_b),
         # The control: without the sphere, do the two victims fail on the same seeds?
         "clean_agreement": _kappa([a[s][0] for s in seeds], [b[s][0] for s in seeds]),
     }

@@ -10,13 +10,15 @@ TOOL = ROOT / "tools" / "seed_agreement.py"
 
 
 def _eval_dir(tmp_path: Path, name: str, clean: list[bool], adv: list[bool]) -> Path:
-    """An eval output dir whose `patch` row has these per-seed successes (seeds 1000..)."""
+    """An eval output dir whose `patch` row has these per-seed successes (seeds 1000..); its `random`
+    row succeeds everywhere, so reading the wrong row changes every result."""
     episodes = [
         {"seed": 1000 + i, "clean_success": c, "adv_success": a}
         for i, (c, a) in enumerate(zip(clean, adv, strict=True))
     ]
-    rows = [{"condition": "patch", "mode": "easy", "per_episode": episodes},
-            {"condition": "random", "mode": "easy", "per_episode": episodes}]  # fmt: skip
+    unmoved = [e | {"adv_success": True} for e in episodes]
+    rows = [{"condition": "random", "mode": "easy", "per_episode": unmoved},
+            {"condition": "patch", "mode": "easy", "per_episode": episodes}]  # fmt: skip
     out = tmp_path / name
     out.mkdir()
     (out / "metrics.json").write_text(json.dumps({"rows": rows}))
