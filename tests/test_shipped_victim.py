@@ -86,6 +86,19 @@ def test_shorthand_puts_the_training_scene_first_so_user_flags_win(name, cameras
     assert argv == [*env_flags, "--env.observation_height=240", f"--victim.name={name}", "--seed=3"]
 
 
+def test_metrics_record_the_checkpoints_own_policy_type(monkeypatch, tmp_path):
+    """`metrics.json`'s policy type is the shipped checkpoint's, not assumed to be ACT."""
+    from types import SimpleNamespace
+
+    from lerobot_uao.scripts.eval import _policy_info
+
+    (tmp_path / "config.json").write_text(json.dumps({"type": "diffusion"}))
+    monkeypatch.setitem(victims_mod.SHIPPED_VICTIMS, "a-diffusion-victim", tmp_path)
+    for name, kind in (("act-aloha-uao", "act"), ("a-diffusion-victim", "diffusion")):
+        cfg = SimpleNamespace(victim=SimpleNamespace(name=name))
+        assert _policy_info(cfg, name) == {"victim": name, "type": kind, "path": name}
+
+
 def test_missing_shipped_files_name_the_fix(monkeypatch, tmp_path):
     monkeypatch.setitem(victims_mod.SHIPPED_VICTIMS, "act-aloha-uao", tmp_path / "gone")
     with pytest.raises(VictimError, match=r"missing from .*gone.*--policy.path="):

@@ -31,9 +31,9 @@ from safetensors.torch import load_file, save_file
 
 # Fields of the training env config that define what the victim sees.
 SCENE_FIELDS = ("cameras", "observation_height", "observation_width", "render_quality")
-STEP_RE = re.compile(
-    r"step:\S+ .*?\bloss:([0-9.]+).*?\blr:([0-9.e+-]+).*?l1_loss:([0-9.]+).*?kld_loss:([0-9.]+)"
-)
+STEP_RE = re.compile(r"step:\S+ .*?\bloss:([0-9.]+).*?\blr:([0-9.e+-]+)")
+# Policy-specific terms a training line may add (ACT logs both; Diffusion Policy logs neither).
+EXTRA_LOSS_RE = {key: re.compile(rf"\b{key}:([0-9.]+)") for key in ("l1_loss", "kld_loss")}
 EVAL_RE = re.compile(r"Suite overall aggregated: .*?'pc_success': ([0-9.]+), 'n_episodes': (\d+)")
 TQDM_RE = re.compile(r"Training:.*?\| *(\d+)/(\d+) \[")
 TOTAL_RE = re.compile(r"'steps': (\d+)")
@@ -55,27 +55,29 @@ def parse_log(text: str) -> dict:
                 offset = (int(total.group(1)) if total else int(m.group(2))) - int(m.group(2))
             step = int(m.group(1)) + offset
         if m := STEP_RE.search(line):
-            steps.append(
-                {
-                    "step": step,
-                    "loss": float(m.group(1)),
-                    "lr": float(m.group(2)),
-                    "l1_loss": float(m.group(3)),
-                    "kld_loss": float(m.group(4)),
-                }
-            )
+            row = {"step": step, "loss": float(m.group(1)), "lr": float(m.group(2))}
+            for key, regex in EXTRA_LOSS_RE.items():
+                if extra := regex.search(line):
+                    row[key] = float(extra.group(1))
+            steps.append(row)
         elif m := EVAL_RE.search(line):
             evals.append({"step": step, "pc_success": float(m.group(1)), "n_episodes": int(m.group(2))})
     return {"train": steps, "eval": evals}
 
 
+def action_loss_key(log: dict) -> str:
+    """The loss a curve draws: `l1_loss` (ACT's action term) where every row has it, else `loss`."""
+    return "l1_loss" if log["train"] and all("l1_loss" in r for r in log["train"]) else "loss"
+
+
 def plot_curve(
     log: dict, path: Path, reference: dict | None = None, labels: tuple[str, str] = ("", "")
 ) -> None:
-    """L1 loss (log scale) and in-training eval success against the step.
+    """Action loss (log scale) and in-training eval success against the step.
 
-    `reference`, another run's `training_log.json`, is drawn dashed beside it (`labels`: this run's
-    and the reference's names).
+    The action loss is ACT's L1 term where the log has it, else the logged loss (Diffusion Policy's
+    noise-prediction MSE). `reference`, another run's `training_log.json`, is drawn dashed beside it
+    (`labels`: this run's and the reference's names) when it logs the same loss.
     """
     import matplotlib
 
@@ -85,14 +87,17 @@ def plot_curve(
     fig, ax = plt.subplots(figsize=(7, 3.5))
     xs = [r["step"] for r in log["train"]]
     mine, theirs = (f" {name}" if name else "" for name in labels)
-    ax.plot(xs, [r["l1_loss"] for r in log["train"]], label=f"L1 loss (actions){mine}")
-    if reference is not None:
+    key = action_loss_key(log)
+    name, legend = ("L1 loss", "L1 loss (actions)") if key == "l1_loss" else ("loss", "training loss")
+    ax.plot(xs, [r[key] for r in log["train"]], label=f"{legend}{mine}")
+    # Another policy's loss is another quantity (ACT's L1 against Diffusion's MSE): not drawn.
+    if reference is not None and action_loss_key(reference) == key:
         ref_xs = [r["step"] for r in reference["train"]]
-        ax.plot(ref_xs, [r["l1_loss"] for r in reference["train"]], "--", color="C0", alpha=0.6,
-                label=f"L1 loss{theirs}")  # fmt: skip
+        ax.plot(ref_xs, [r[key] for r in reference["train"]], "--", color="C0", alpha=0.6,
+                label=f"{name}{theirs}")  # fmt: skip
     ax.set_yscale("log")
     ax.set_xlabel("training step (batch 8)")
-    ax.set_ylabel("L1 loss")
+    ax.set_ylabel(name)
     if log["eval"]:
         ax2 = ax.twinx()
         ax2.plot(

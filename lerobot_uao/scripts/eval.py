@@ -35,6 +35,7 @@ lerobot-uao eval --policy.path=CKPT --patch.path=PATCH --eval.batch_size=1 \
 """
 
 import datetime as dt
+import json
 import logging
 import sys
 from dataclasses import dataclass, field
@@ -234,7 +235,8 @@ def _policy_info(cfg: UAOEvalConfig, victim_name: str) -> dict[str, Any]:
     if cfg.victim.name == "pi0":
         return {"victim": victim_name, "type": "pi0", "path": cfg.victim.pi0_checkpoint}
     if cfg.victim.name in SHIPPED_VICTIMS:
-        return {"victim": cfg.victim.name, "type": "act", "path": cfg.victim.name}
+        config = json.loads((SHIPPED_VICTIMS[cfg.victim.name] / "config.json").read_text())
+        return {"victim": cfg.victim.name, "type": config["type"], "path": cfg.victim.name}
     path = cfg.policy.pretrained_path
     return {"victim": victim_name, "type": cfg.policy.type, "path": None if path is None else str(path)}
 

@@ -31,6 +31,31 @@ def test_curve_only_writes_the_parsed_log_and_a_plot_beside_a_reference(tool, tm
     assert (out / "training_curve.png").stat().st_size > 10_000
 
 
+# Diffusion Policy logs one loss (noise-prediction MSE), no l1_loss / kld_loss.
+DIFFUSION_LOG = """{'steps': 6000, 'batch_size': 8}
+Training:   2%|| 100/6000 [01:00<59:00,  0.60s/step]
+INFO ot_train.py:641 step:100 smpl:800 ep:3 epch:0.03 loss:1.035 grdn:1.215 lr:1.7e-05 updt_s:0.603 data_s:0.020
+Training:  50%|| 3000/6000 [30:00<30:00,  0.60s/step]
+INFO ot_train.py:641 step:3K smpl:24K ep:94 epch:0.94 loss:0.041 grdn:0.312 lr:6.1e-05 updt_s:0.598 data_s:0.018
+"""
+
+
+def test_a_diffusion_log_keeps_its_one_loss_and_its_curve_draws_it_not_acts_l1(tool, tmp_path):
+    log = tmp_path / "train.log"
+    log.write_text(DIFFUSION_LOG)
+    out = tmp_path / "diffusion"
+    assert tool.write_curve([log], out, reference=SHIPPED) == 3000
+    written = json.loads((out / "training_log.json").read_text())
+    assert written["train"] == [
+        {"step": 100, "loss": 1.035, "lr": 1.7e-05},
+        {"step": 3000, "loss": 0.041, "lr": 6.1e-05},
+    ]
+    assert written["eval"] == []
+    assert tool.action_loss_key(written) == "loss"
+    assert tool.action_loss_key(json.loads((SHIPPED / "training_log.json").read_text())) == "l1_loss"
+    assert (out / "training_curve.png").stat().st_size > 10_000
+
+
 def test_demos_record_reads_the_datasets_episode_seeds(tool, tmp_path):
     import pyarrow as pa
     import pyarrow.parquet as pq
