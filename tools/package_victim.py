@@ -145,16 +145,19 @@ def demos_record(root: str | None, repo_id: str) -> dict | None:
     """Which demonstrations a victim was trained on, for its model card.
 
     `{repo_id, first_seed, last_seed, n_episodes}` from the dataset's per-episode `uao/seed` (in
-    `meta/episodes/`); None if the dataset is not on this machine or was not written by `lerobot-uao`.
+    `meta/episodes/`, read by `lerobot_uao.export.read_episodes`); None if the dataset is not on this
+    machine or was not written by `lerobot-uao`.
     """
-    import pyarrow.parquet as pq
     from lerobot.utils.constants import HF_LEROBOT_HOME
 
-    meta = (Path(root) if root else HF_LEROBOT_HOME / repo_id) / "meta"
-    files = sorted((meta / "episodes").glob("*/*.parquet"))
-    if not (meta / "uao.json").is_file() or not files:
+    from lerobot_uao.export import read_episodes
+
+    dataset = Path(root) if root else HF_LEROBOT_HOME / repo_id
+    if not (dataset / "meta" / "uao.json").is_file() or not (dataset / "meta" / "info.json").is_file():
         return None
-    seeds = [int(s) for f in files for s in pq.read_table(f, columns=["uao/seed"]).column(0).to_pylist()]
+    seeds = [int(row["uao/seed"]) for row in read_episodes(dataset)]
+    if not seeds:
+        return None
     return {"repo_id": repo_id, "first_seed": min(seeds), "last_seed": max(seeds), "n_episodes": len(seeds)}
 
 

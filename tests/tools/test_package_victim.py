@@ -64,9 +64,15 @@ def test_demos_record_reads_the_datasets_episode_seeds(tool, tmp_path):
     episodes = tmp_path / "meta" / "episodes" / "chunk-000"
     episodes.mkdir(parents=True)
     (tmp_path / "meta" / "uao.json").write_text(json.dumps({"kind": "demos"}))
+    # A commit in progress wrote episode 3 (seed 5004) but not yet `total_episodes`: it is left out.
+    (tmp_path / "meta" / "info.json").write_text(json.dumps({"total_episodes": 3}))
     # Seed 5001 failed and record-demos skipped it: 3 episodes from seeds 5000..5003.
-    pq.write_table(pa.table({"uao/seed": [5000, 5002]}), episodes / "file-000.parquet")
-    pq.write_table(pa.table({"uao/seed": [5003]}), episodes / "file-001.parquet")
+    pq.write_table(
+        pa.table({"episode_index": [0, 1], "uao/seed": [5000, 5002]}), episodes / "file-000.parquet"
+    )
+    pq.write_table(
+        pa.table({"episode_index": [2, 3], "uao/seed": [5003, 5004]}), episodes / "file-001.parquet"
+    )
     assert tool.demos_record(str(tmp_path), "x/y") == {
         "repo_id": "x/y",
         "first_seed": 5000,
