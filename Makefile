@@ -7,19 +7,26 @@ export PYOPENGL_PLATFORM ?= egl
 
 .PHONY: install test test-fast demo lint format bench clean
 
+# pytest processes. Most tests keep one core busy (torch at one thread, MuJoCo's software renderer),
+# so on these 2-core machines two xdist workers halve the wall time. TEST_WORKERS=0 runs serially.
+TEST_WORKERS ?= 2
+XDIST := -n $(TEST_WORKERS) --dist loadgroup
+
 install: $(STAMP)
 
 $(STAMP): pyproject.toml tools/bootstrap.sh plugins/lerobot_env_aloha_uao/pyproject.toml
 	bash tools/bootstrap.sh
 	touch $(STAMP)
 
+# The tests marked `alone` (real Pi0: 18 GB peak) run after the others, by themselves.
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
-	$(PY) -m pytest
+	$(PY) -m pytest $(XDIST) -m "not alone"
+	$(PY) -m pytest -m alone
 
 # Unit tests only (skips the slow real-model tests).
 test-fast: $(STAMP)
-	$(PY) -m pytest -m "not slow"
+	$(PY) -m pytest $(XDIST) -m "not slow"
 
 demo: $(STAMP)
 	$(VENV)/bin/lerobot-uao demo

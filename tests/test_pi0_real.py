@@ -192,6 +192,7 @@ def run_pi0_in_aloha_uao(out_json: Path) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.alone  # its 18 GB peak leaves no room for a second test process (see the Makefile)
 @pytest.mark.timeout(1500)
 def test_real_pi0_runs_an_action_chunk_in_aloha_uao_with_the_sphere(tmp_path):
     available = mem_available_gb()

@@ -14,6 +14,8 @@ import numpy as np
 import pytest
 
 ray = pytest.importorskip("ray")
+# One xdist worker runs the whole module: its cluster and pool are module fixtures, started once.
+pytestmark = pytest.mark.xdist_group("ray")
 TESTS = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(TESTS / "attack"))  # vision_victim, as tests/attack/test_algorithm.py does
 
