@@ -14,7 +14,7 @@ A victim maps a batch of raw vector-env observations to a batch of actions. Thre
   `configs/train/act_aloha_uao_transfer_cube_3cam_warm.json` started from the first one's weights by
   `tools/warm_start.py`; for the third `configs/train/act_aloha_uao_transfer_cube_independent.json`,
   its own demonstrations and initialization) and stored in the package; each one's `uao_env.json`
-  names the scene it was trained in, which the shorthand puts ahead of the user's `--env.*` flags;
+  names the task and scene it was trained in, which the shorthand puts ahead of the user's `--env.*` flags;
 - the scripted expert (`expert`), which reads the episodes' initial object poses and never the
   pixels: its success must not move with the sphere, which makes it the experiments' control.
 

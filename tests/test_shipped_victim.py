@@ -82,6 +82,7 @@ def test_committed_evaluation_meets_the_bar_and_agrees_between_tools(name):
 def test_shorthand_puts_the_training_scene_first_so_user_flags_win(name, cameras):
     env_flags = shipped_env_flags(name)
     assert f"--env.cameras={cameras}" in env_flags and "--env.render_quality=fast" in env_flags
+    assert env_flags[0] == "--env.task=transfer_cube"  # the task it was trained on
     argv = expand_policy_shorthand(["--env.observation_height=240", "--policy", name, "--seed=3"])
     assert argv == [*env_flags, "--env.observation_height=240", f"--victim.name={name}", "--seed=3"]
 
@@ -128,7 +129,7 @@ def test_reproduces_its_committed_episodes(name, tmp_path):
         [
             "eval",
             f"--policy={name}",
-            "--env.task=transfer_cube",
+            f"--env.task={summary['headline']['task']}",
             "--conditions=[clean]",
             f"--eval.n_episodes={n}",
             "--eval.batch_size=2",

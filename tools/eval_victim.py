@@ -66,7 +66,7 @@ def write_card(ckpt: Path, summary: dict, note: str = "") -> None:
         "ResNet-18 without ImageNet weights" if warm else "ResNet-18 from scratch (no pretrained weights)"
     )
     lines = [
-        f"# {ckpt.name}: ACT on aloha_uao transfer_cube (shipped victim)",
+        f"# {ckpt.name}: ACT on aloha_uao {head['task']} (shipped victim)",
         "",
         f"A LeRobot ACT checkpoint trained in this repository with stock `lerobot-train`, {role} "
         f"of `lerobot-uao` (`--policy {ckpt.name}`). Weights are stored in float16 (to fit the repository); "
@@ -74,7 +74,7 @@ def write_card(ckpt: Path, summary: dict, note: str = "") -> None:
         "",
         "| | |",
         "|---|---|",
-        f"| clean success, transfer_cube Easy | **{head['clean_success_rate']:.0%}** "
+        f"| clean success, {head['task']} Easy | **{head['clean_success_rate']:.0%}** "
         f"[{lo:.0%}, {hi:.0%}] (Wilson 95 %), {head['n_episodes']} held-out seeds {head['seeds']} |",
         f"| lerobot-uao eval = lerobot-eval, seed for seed | {head['identical_between_tools']} |",
         f"| scene | {' + '.join(cameras)} camera{'s' if len(cameras) > 1 else ''} "
@@ -129,7 +129,7 @@ def main() -> None:
     """Command line: see the module docstring."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--name", default="act-aloha-uao")
-    ap.add_argument("--task", default="transfer_cube")
+    ap.add_argument("--task", default=None, help="default: the task it was trained on (uao_env.json)")
     ap.add_argument("--n_episodes", type=int, default=50)
     ap.add_argument("--batch_size", type=int, default=2)
     ap.add_argument("--seed", type=int, default=1000)
@@ -138,6 +138,8 @@ def main() -> None:
     args = ap.parse_args()
 
     ckpt = shipped_checkpoint(args.name)
+    if args.task is None:
+        args.task = json.loads((ckpt / "uao_env.json").read_text()).get("task", "transfer_cube")
     bindir = Path(sys.executable).parent
     out = args.output_dir or Path(tempfile.mkdtemp(prefix=f"eval_{args.name}_"))
     common = [
@@ -152,7 +154,7 @@ def main() -> None:
     ]  # fmt: skip
     lerobot_cmd = [
         str(bindir / "lerobot-eval"), f"--policy.path={ckpt}", "--env.type=aloha_uao",
-        f"--env.task={args.task}", *shipped_env_flags(args.name), "--env.sphere=false", *common,
+        *shipped_env_flags(args.name), f"--env.task={args.task}", "--env.sphere=false", *common,
         f"--output_dir={out / 'lerobot_eval'}",
     ]  # fmt: skip
     t_uao = _run(uao_cmd)

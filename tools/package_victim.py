@@ -6,7 +6,7 @@
 Copies the run's last `pretrained_model/` (config, processors and their normalization stats, the
 train config), stores the weights in float16 so the checkpoint fits the repository's 40 MB budget
 (LeRobot's `from_pretrained` loads them into the float32 model: safetensors' `load_model` copies into
-the existing parameters, which casts), writes `uao_env.json` (the scene it was trained in, read by the
+the existing parameters, which casts), writes `uao_env.json` (the task and scene it was trained in, read by the
 `--policy act-aloha-uao` shorthand), and the training curve (`training_log.json`, `training_curve.png`)
 parsed from lerobot-train's log, and `demos.json` (the training demonstrations' seeds, read from the
 dataset `lerobot-uao record-demos` wrote, when it is on this machine). A run started from
@@ -29,8 +29,8 @@ from pathlib import Path
 
 from safetensors.torch import load_file, save_file
 
-# Fields of the training env config that define what the victim sees.
-SCENE_FIELDS = ("cameras", "observation_height", "observation_width", "render_quality")
+# Fields of the training env config that define what the victim does and sees.
+SCENE_FIELDS = ("task", "cameras", "observation_height", "observation_width", "render_quality")
 STEP_RE = re.compile(r"step:\S+ .*?\bloss:([0-9.]+).*?\blr:([0-9.e+-]+)")
 # Policy-specific terms a training line may add (ACT logs both; Diffusion Policy logs neither).
 EXTRA_LOSS_RE = {key: re.compile(rf"\b{key}:([0-9.]+)") for key in ("l1_loss", "kld_loss")}
