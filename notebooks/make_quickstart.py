@@ -33,14 +33,14 @@ CELLS = [
     ),
     new_markdown_cell(
         "## 1. The victim\n\nA LeRobot ACT checkpoint, loaded the LeRobot way (`PreTrainedConfig.from_pretrained`, "
-        "`make_policy`, its pre/post processors). `uao_env.json` names the scene it was trained in."
+        "`make_policy`, its pre/post processors). `uao_env.json` names the task and scene it was trained in."
     ),
     new_code_cell(
         "from lerobot_uao.envs import AlohaUAOEnvConfig\n"
         "from lerobot_uao.victims import VictimConfig, make_victim, shipped_checkpoint\n\n"
         "ckpt = shipped_checkpoint('act-aloha-uao')\n"
         "scene = json.loads((ckpt / 'uao_env.json').read_text())\n"
-        "env_cfg = AlohaUAOEnvConfig(task='transfer_cube', **scene)\n"
+        "env_cfg = AlohaUAOEnvConfig(**scene)  # the task and scene it was trained in\n"
         "victim = make_victim(VictimConfig(name='act-aloha-uao'), env_cfg)\n"
         "print(ckpt.name, scene)\n"
         "print(json.dumps(json.loads((ckpt / 'eval_summary.json').read_text())['headline'], indent=1))\n"
