@@ -8,7 +8,8 @@ export PYOPENGL_PLATFORM ?= egl
 .PHONY: install test test-fast demo lint format bench clean
 
 # pytest processes. Most tests keep one core busy (torch at one thread, MuJoCo's software renderer),
-# so on these 2-core machines two xdist workers halve the wall time. TEST_WORKERS=0 runs serially.
+# so on these 2-core machines two xdist workers cut the wall time by up to half (45 CLI, eval and
+# export tests: 278 s serially, 136 s on two); the whole suite gains less. TEST_WORKERS=0 runs serially.
 TEST_WORKERS ?= 2
 XDIST := -n $(TEST_WORKERS) --dist loadgroup
 

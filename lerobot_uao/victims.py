@@ -746,14 +746,32 @@ def shipped_checkpoint(name: str) -> Path:
     return path
 
 
+def checkpoint_scene(checkpoint: Path) -> dict[str, Any]:
+    """`{field: value}` of the `AlohaUAOEnvConfig` a packaged checkpoint was trained in.
+
+    Read from the directory's `uao_env.json` (task, cameras, resolution, rendering, sphere), which
+    `tools/package_victim.py` writes; `{}` if it has none. The one reader of that file: the `--policy`
+    shorthand (:func:`shipped_env_flags`) and `tools/eval_victim.py` both use it.
+
+    Raises:
+        VictimError: The file is not a JSON object.
+    """
+    env_file = Path(checkpoint) / SHIPPED_ENV_FILE
+    if not env_file.is_file():
+        return {}
+    try:
+        scene = json.loads(env_file.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise VictimError(f"{env_file} is not JSON ({err}): restore it from the repository.") from err
+    if not isinstance(scene, dict):
+        raise VictimError(f"{env_file} must hold a JSON object of env fields, got {type(scene).__name__}.")
+    return scene
+
+
 def shipped_env_flags(name: str) -> list[str]:
     """`--env.<field>=<value>` flags of the scene the shipped checkpoint `name` was trained in."""
-    env_file = shipped_checkpoint(name) / SHIPPED_ENV_FILE
-    if not env_file.is_file():
-        return []
-    env = json.loads(env_file.read_text())
     flags = []
-    for key, value in env.items():
+    for key, value in checkpoint_scene(shipped_checkpoint(name)).items():
         if isinstance(value, list):
             value = "[" + ",".join(str(v) for v in value) + "]"
         elif isinstance(value, bool):

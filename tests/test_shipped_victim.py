@@ -13,6 +13,7 @@ from lerobot_uao.victims import (
     SHIPPED_VICTIMS,
     VictimConfig,
     VictimError,
+    checkpoint_scene,
     expand_policy_shorthand,
     make_victim,
     shipped_checkpoint,
@@ -145,3 +146,14 @@ def test_reproduces_its_committed_episodes(name, tmp_path):
     got = [e["clean_success"] for e in row["per_episode"]]
     # Same batches as the committed run (batch 2): its first two.
     assert got == summary["lerobot_uao_eval"]["success"][:n]
+
+
+def test_checkpoint_scene_reads_uao_env_json_and_refuses_a_broken_one(tmp_path):
+    assert checkpoint_scene(SHIPPED_VICTIMS["act-aloha-uao"])["task"] == "transfer_cube"
+    assert checkpoint_scene(tmp_path) == {}  # a checkpoint packaged without a scene: no flags
+    (tmp_path / "uao_env.json").write_text("{not json")
+    with pytest.raises(VictimError, match="uao_env.json is not JSON"):
+        checkpoint_scene(tmp_path)
+    (tmp_path / "uao_env.json").write_text("[1, 2]")
+    with pytest.raises(VictimError, match="must hold a JSON object of env fields, got list"):
+        checkpoint_scene(tmp_path)

@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from lerobot_uao.metrics import wilson_interval  # noqa: E402
-from lerobot_uao.victims import shipped_checkpoint, shipped_env_flags  # noqa: E402
+from lerobot_uao.victims import checkpoint_scene, shipped_checkpoint, shipped_env_flags  # noqa: E402
 
 
 def _run(cmd: list[str]) -> float:
@@ -45,7 +45,7 @@ def demo_seeds(ckpt: Path) -> tuple[int, int, int]:
 def write_card(ckpt: Path, summary: dict, note: str = "") -> None:
     """`README.md` of the shipped checkpoint: what it is, how it was made, what it scores."""
     head = summary["headline"]
-    scene = json.loads((ckpt / "uao_env.json").read_text())
+    scene = checkpoint_scene(ckpt)
     train = json.loads((ckpt / "train_config.json").read_text())
     policy = train["policy"]
     log = json.loads((ckpt / "training_log.json").read_text())
@@ -55,6 +55,7 @@ def write_card(ckpt: Path, summary: dict, note: str = "") -> None:
     role = "the default victim" if ckpt.name == "act-aloha-uao" else "a shipped victim"
     # The recipe's commands, from the run's own train config (dataset, job name, cameras).
     camera_flag = "" if cameras == ["top"] else f" --env.cameras=[{','.join(cameras)}]"
+    task_flag = "" if head["task"] == "transfer_cube" else f" --env.task={head['task']}"
     job = train.get("job_name") or ckpt.name
     # A warm start (tools/warm_start.py) names its source; the recipe then widens it before training.
     warm_file = ckpt / "warm_start.json"
@@ -102,7 +103,7 @@ def write_card(ckpt: Path, summary: dict, note: str = "") -> None:
         "Reproduce:",
         "",
         "```shell",
-        f"lerobot-uao record-demos --dataset.repo_id={train['dataset']['repo_id']} \\",
+        f"lerobot-uao record-demos --dataset.repo_id={train['dataset']['repo_id']}{task_flag} \\",
         f"    --env.observation_height={scene['observation_height']} "
         f"--env.observation_width={scene['observation_width']} "
         f"--env.render_quality={scene['render_quality']}{camera_flag} --n_episodes={n_demos}{seed_flag}",
@@ -139,7 +140,7 @@ def main() -> None:
 
     ckpt = shipped_checkpoint(args.name)
     if args.task is None:
-        args.task = json.loads((ckpt / "uao_env.json").read_text()).get("task", "transfer_cube")
+        args.task = checkpoint_scene(ckpt).get("task", "transfer_cube")
     bindir = Path(sys.executable).parent
     out = args.output_dir or Path(tempfile.mkdtemp(prefix=f"eval_{args.name}_"))
     common = [

@@ -91,3 +91,16 @@ def test_card_of_a_victim_trained_on_other_demonstrations_gives_their_first_seed
     tool.write_card(ckpt, json.loads((SHIPPED / "eval_summary.json").read_text()))
     card = (ckpt / "README.md").read_text()
     assert "--env.render_quality=fast --n_episodes=100 --seed=5000\n" in card
+
+
+def test_card_of_a_victim_of_another_task_names_it_in_the_title_and_the_demo_recipe(tool, tmp_path):
+    ckpt = _checkpoint(tmp_path, "act-aloha-uao-insertion", ["top"])
+    scene = json.loads((ckpt / "uao_env.json").read_text()) | {"task": "insertion"}
+    (ckpt / "uao_env.json").write_text(json.dumps(scene))
+    summary = json.loads((SHIPPED / "eval_summary.json").read_text())
+    summary["headline"]["task"] = "insertion"
+    tool.write_card(ckpt, summary)
+    card = (ckpt / "README.md").read_text()
+    assert card.startswith("# act-aloha-uao-insertion: ACT on aloha_uao insertion (shipped victim)")
+    assert "| clean success, insertion Easy |" in card
+    assert "--dataset.repo_id=lerobot-uao/aloha-uao-transfer-cube-expert-3cam --env.task=insertion \\" in card
