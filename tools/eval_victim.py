@@ -90,8 +90,13 @@ def write_card(ckpt: Path, summary: dict, note: str = "") -> None:
         f"| in-training eval (lerobot-train, 10 episodes) | {evals} |",
         *(
             [
-                f"| initialization | the weights of `{Path(warm['source']).name}`, widened to "
-                f"{', '.join(k.rsplit('.', 1)[-1] for k in warm['added'])} by `tools/warm_start.py` |"
+                f"| initialization | the weights of `{Path(warm['source']).name}`, "
+                + (
+                    f"widened to {', '.join(k.rsplit('.', 1)[-1] for k in warm['added'])}"
+                    if warm["added"]
+                    else "with its inputs unchanged and this dataset's normalization stats"
+                )
+                + " by `tools/warm_start.py` |"
             ]
             if warm
             else []

@@ -104,3 +104,20 @@ def test_card_of_a_victim_of_another_task_names_it_in_the_title_and_the_demo_rec
     assert card.startswith("# act-aloha-uao-insertion: ACT on aloha_uao insertion (shipped victim)")
     assert "| clean success, insertion Easy |" in card
     assert "--dataset.repo_id=lerobot-uao/aloha-uao-transfer-cube-expert-3cam --env.task=insertion \\" in card
+
+
+def test_card_of_a_victim_warm_started_on_the_same_inputs_says_only_the_stats_changed(tool, tmp_path):
+    ckpt = _checkpoint(tmp_path, "act-aloha-uao-insertion", ["top"])
+    warm = {
+        "source": "lerobot_uao/checkpoints/act-aloha-uao",
+        "added": [],
+        "kept": ["observation.images.top"],
+    }
+    (ckpt / "warm_start.json").write_text(json.dumps(warm))
+    tool.write_card(ckpt, json.loads((SHIPPED / "eval_summary.json").read_text()))
+    card = (ckpt / "README.md").read_text()
+    assert (
+        "| initialization | the weights of `act-aloha-uao`, with its inputs unchanged and this dataset's "
+        "normalization stats by `tools/warm_start.py` |"
+    ) in card
+    assert "widened" not in card
