@@ -42,6 +42,8 @@ metrics.json (:func:`write_metrics_json`), format `lerobot-uao-eval`, version `1
       "created": "2025-01-31T12:00:00+00:00",           # UTC, ISO 8601
       "job_name": "aloha_uao_expert",
       "policy": {"victim": "expert", "type": "expert", "path": null},   # type: policy type or expert
+                                                         # + "overrides": {field: value} where
+                                                         # --policy.<field>= changed the checkpoint's config
       "patch": {"path": "me/uao", "content_hash": "3f9a...", "revision": "<40-hex sha> | null"} | null,
       "random_texture": {"seed": 0, "content_hash": "..."} | null,
       "seeds": [1000, 1001, ...],                        # one per episode, shared by every row

@@ -238,7 +238,38 @@ def _policy_info(cfg: UAOEvalConfig, victim_name: str) -> dict[str, Any]:
         config = json.loads((SHIPPED_VICTIMS[cfg.victim.name] / "config.json").read_text())
         return {"victim": cfg.victim.name, "type": config["type"], "path": cfg.victim.name}
     path = cfg.policy.pretrained_path
-    return {"victim": victim_name, "type": cfg.policy.type, "path": None if path is None else str(path)}
+    info = {"victim": victim_name, "type": cfg.policy.type, "path": None if path is None else str(path)}
+    if overrides := _policy_overrides(cfg.policy):
+        info["overrides"] = overrides
+    return info
+
+
+def _policy_overrides(policy_cfg: Any) -> dict[str, Any]:
+    """`{field: value}` where `--policy.<field>=` made the evaluated config differ from its checkpoint's.
+
+    E.g. `--policy.n_action_steps=1 --policy.temporal_ensemble_coeff=0.01` change how ACT acts but not
+    its weights; without this, two such runs of one checkpoint record the same policy. The checkpoint's
+    config is loaded again without overrides, so what its `__post_init__` normalizes is not counted.
+    Scalar fields of a local checkpoint only (a Hub id is not fetched again).
+    """
+    import dataclasses
+
+    path = getattr(policy_cfg, "pretrained_path", None)
+    if path is None or not (Path(path) / "config.json").is_file():
+        return {}
+    saved = PreTrainedConfig.from_pretrained(str(path))
+    scalar = (bool, int, float, str, type(None))
+    out = {}
+    for f in dataclasses.fields(policy_cfg):
+        now, before = getattr(policy_cfg, f.name), getattr(saved, f.name, None)
+        if (
+            f.name != "pretrained_path"
+            and isinstance(now, scalar)
+            and isinstance(before, scalar)
+            and now != before
+        ):
+            out[f.name] = now
+    return out
 
 
 @parser.wrap()

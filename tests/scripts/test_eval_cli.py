@@ -178,3 +178,15 @@ def test_missing_victim_and_bad_shorthand(capsys, tmp_path):
 
 def test_registered():
     assert "eval" in COMMANDS
+
+
+def test_metrics_record_policy_fields_the_command_line_changed(tmp_path):
+    """Two runs of one checkpoint, chunked and temporally ensembled, must not record the same policy."""
+    from lerobot_uao.scripts.eval import _policy_overrides
+    from lerobot_uao.victims import resolve_policy_path
+
+    ckpt = save_tiny_act(tmp_path / "act", cameras=("top",), seed=0)
+    assert _policy_overrides(resolve_policy_path(ckpt)) == {}
+    assert _policy_overrides(resolve_policy_path(ckpt, ["--device=cpu"])) == {}  # as saved
+    ensembled = resolve_policy_path(ckpt, ["--n_action_steps=1", "--temporal_ensemble_coeff=0.01"])
+    assert _policy_overrides(ensembled) == {"n_action_steps": 1, "temporal_ensemble_coeff": 0.01}
