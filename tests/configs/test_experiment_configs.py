@@ -16,6 +16,9 @@ from lerobot_uao.victims import SHIPPED_VICTIMS
 ROOT = Path(__file__).parents[2]
 CONFIGS = sorted((ROOT / "configs" / "experiments").glob("*.json"))
 COMMANDS = {"attack": AttackPipelineConfig, "eval": UAOEvalConfig, "export": ExportConfig}
+# Studies of a committed checkpoint that is not a shipped victim take it on the command line, as the
+# README writes them: `lerobot-uao eval --config_path=... --policy.path=<dir>`.
+POLICY_PATHS = {"insertion_transfer_eval.json": "results/insertion_victim_warm"}
 
 
 def _command(path: Path) -> str:
@@ -30,9 +33,15 @@ def test_there_are_studies():
 
 @pytest.mark.parametrize("path", CONFIGS, ids=[p.stem for p in CONFIGS])
 def test_config_parses_and_names_committed_inputs(path, monkeypatch):
-    monkeypatch.setattr("sys.argv", ["lerobot-uao"])  # no --policy.path on the command line
+    policy_path = POLICY_PATHS.get(path.name)
+    argv = [] if policy_path is None else [f"--policy.path={ROOT / policy_path}"]
+    monkeypatch.setattr("sys.argv", ["lerobot-uao", *argv])  # the README's command line
     cfg = draccus.parse(config_class=COMMANDS[_command(path)], config_path=path, args=[])
-    assert cfg.victim.name in (*SHIPPED_VICTIMS, "expert")  # committed victims only
+    if policy_path is None:
+        assert cfg.victim.name in (*SHIPPED_VICTIMS, "expert")  # committed victims only
+    else:
+        assert cfg.victim.name is None and cfg.policy.pretrained_path == ROOT / policy_path
+        assert (ROOT / policy_path / "model.safetensors").is_file()  # a committed checkpoint
     raw = json.loads(path.read_text())
     out = raw.get("output_dir") or raw.get("dataset", {}).get("root")
     assert out.startswith("results/"), "studies write under results/"
@@ -62,3 +71,40 @@ def test_documents_name_only_configs_and_files_that_exist(doc):
     # Markdown images and links to local files, relative to the document.
     for target in re.findall(r"\]\(([\w./-]+\.(?:png|md|json))\)", text):
         assert (base / target).is_file(), f"{doc} links to a missing file {target}"
+
+
+@pytest.mark.slow
+def test_the_insertion_checkpoint_reproduces_its_committed_clean_episodes(tmp_path):
+    """`results/insertion_victim_warm` (committed weights, temporal ensembling in its config) gives the
+    transfer study's clean outcomes on its first seeds, so §6's across-task row rests on these files."""
+    from lerobot_uao.cli import main as cli
+
+    ckpt = ROOT / POLICY_PATHS["insertion_transfer_eval.json"]
+    config = json.loads((ckpt / "config.json").read_text())
+    assert config["n_action_steps"] == 1 and config["temporal_ensemble_coeff"] == 0.01
+    study = json.loads((ckpt / "transfer_eval" / "metrics.json").read_text())
+    scene = json.loads((ckpt / "uao_env.json").read_text())
+    n = 4
+    rc = cli(
+        [
+            "eval",
+            f"--policy.path={ckpt}",
+            "--env.type=aloha_uao",
+            f"--env.task={scene['task']}",
+            f"--env.observation_height={scene['observation_height']}",
+            f"--env.observation_width={scene['observation_width']}",
+            f"--env.render_quality={scene['render_quality']}",
+            "--conditions=[clean]",
+            f"--eval.n_episodes={n}",
+            "--eval.batch_size=2",  # the study's batches: its first two
+            "--eval.use_async_envs=false",
+            "--eval.n_videos=0",
+            "--seed=1000",
+            f"--output_dir={tmp_path}",
+        ]
+    )
+    assert rc == 0
+    (row,) = json.loads((tmp_path / "metrics.json").read_text())["rows"]
+    committed = [e["clean_success"] for e in study["rows"][0]["per_episode"]][:n]
+    assert [e["clean_success"] for e in row["per_episode"]] == committed
+    assert sorted(set(committed)) == [False, True]  # the seeds hold both outcomes: not vacuous
