@@ -9,7 +9,8 @@ export PYOPENGL_PLATFORM ?= egl
 
 # pytest processes. Most tests keep one core busy (torch at one thread, MuJoCo's software renderer),
 # so on these 2-core machines two xdist workers cut the wall time by up to half (45 CLI, eval and
-# export tests: 278 s serially, 136 s on two); the whole suite gains less. TEST_WORKERS=0 runs serially.
+# export tests: 278 s serially, 136 s on two; the whole suite, measured in one session: 804 s serially,
+# 485 s on two, 1.66x). TEST_WORKERS=0 runs serially.
 TEST_WORKERS ?= 2
 XDIST := -n $(TEST_WORKERS) --dist loadgroup
 
