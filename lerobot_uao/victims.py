@@ -750,8 +750,8 @@ def checkpoint_scene(checkpoint: Path) -> dict[str, Any]:
     """`{field: value}` of the `AlohaUAOEnvConfig` a packaged checkpoint was trained in.
 
     Read from the directory's `uao_env.json` (task, cameras, resolution, rendering, sphere), which
-    `tools/package_victim.py` writes; `{}` if it has none. The one reader of that file: the `--policy`
-    shorthand (:func:`shipped_env_flags`) and `tools/eval_victim.py` both use it.
+    `tools/package_victim.py` writes; `{}` if it has none. The package's reader of that file: the
+    `--policy` shorthand (:func:`shipped_env_flags`) and `tools/eval_victim.py` both use it.
 
     Raises:
         VictimError: The file is not a JSON object.
@@ -770,8 +770,13 @@ def checkpoint_scene(checkpoint: Path) -> dict[str, Any]:
 
 def shipped_env_flags(name: str) -> list[str]:
     """`--env.<field>=<value>` flags of the scene the shipped checkpoint `name` was trained in."""
+    return checkpoint_env_flags(shipped_checkpoint(name))
+
+
+def checkpoint_env_flags(checkpoint: Path) -> list[str]:
+    """`--env.<field>=<value>` flags of :func:`checkpoint_scene` (any packaged checkpoint directory)."""
     flags = []
-    for key, value in checkpoint_scene(shipped_checkpoint(name)).items():
+    for key, value in checkpoint_scene(checkpoint).items():
         if isinstance(value, list):
             value = "[" + ",".join(str(v) for v in value) + "]"
         elif isinstance(value, bool):

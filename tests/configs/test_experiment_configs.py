@@ -11,7 +11,7 @@ import pytest
 from lerobot_uao.scripts.attack import AttackPipelineConfig
 from lerobot_uao.scripts.eval import UAOEvalConfig
 from lerobot_uao.scripts.export import ExportConfig
-from lerobot_uao.victims import SHIPPED_VICTIMS
+from lerobot_uao.victims import SHIPPED_VICTIMS, checkpoint_env_flags
 
 ROOT = Path(__file__).parents[2]
 CONFIGS = sorted((ROOT / "configs" / "experiments").glob("*.json"))
@@ -83,17 +83,13 @@ def test_the_insertion_checkpoint_reproduces_its_committed_clean_episodes(tmp_pa
     config = json.loads((ckpt / "config.json").read_text())
     assert config["n_action_steps"] == 1 and config["temporal_ensemble_coeff"] == 0.01
     study = json.loads((ckpt / "transfer_eval" / "metrics.json").read_text())
-    scene = json.loads((ckpt / "uao_env.json").read_text())
     n = 4
     rc = cli(
         [
             "eval",
             f"--policy.path={ckpt}",
             "--env.type=aloha_uao",
-            f"--env.task={scene['task']}",
-            f"--env.observation_height={scene['observation_height']}",
-            f"--env.observation_width={scene['observation_width']}",
-            f"--env.render_quality={scene['render_quality']}",
+            *checkpoint_env_flags(ckpt),  # its uao_env.json: task insertion, top camera, 120x160, fast
             "--conditions=[clean]",
             f"--eval.n_episodes={n}",
             "--eval.batch_size=2",  # the study's batches: its first two
