@@ -18,7 +18,12 @@ CONFIGS = sorted((ROOT / "configs" / "experiments").glob("*.json"))
 COMMANDS = {"attack": AttackPipelineConfig, "eval": UAOEvalConfig, "export": ExportConfig}
 # Studies of a committed checkpoint that is not a shipped victim take it on the command line, as the
 # README writes them: `lerobot-uao eval --config_path=... --policy.path=<dir>`.
-POLICY_PATHS = {"insertion_transfer_eval.json": "results/insertion_victim_warm"}
+POLICY_PATHS = {
+    "insertion_transfer_eval.json": "results/insertion_victim_warm",
+    "insertion_long_transfer_eval.json": "results/insertion_victim_long",
+    "insertion_colour_attack.json": "results/insertion_victim_long",
+    "insertion_colour_eval.json": "results/insertion_victim_long",
+}
 
 
 def _command(path: Path) -> str:
@@ -73,16 +78,25 @@ def test_documents_name_only_configs_and_files_that_exist(doc):
         assert (base / target).is_file(), f"{doc} links to a missing file {target}"
 
 
+# Committed insertion checkpoints, their inference mode, and the study whose clean episodes they must give.
+REPRODUCED = {
+    "results/insertion_victim_warm": ({"n_action_steps": 1, "temporal_ensemble_coeff": 0.01}, "transfer_eval"),
+    "results/insertion_victim_long": ({"n_action_steps": 100, "temporal_ensemble_coeff": None}, "transfer_eval"),
+}
+
+
 @pytest.mark.slow
-def test_the_insertion_checkpoint_reproduces_its_committed_clean_episodes(tmp_path):
-    """`results/insertion_victim_warm` (committed weights, temporal ensembling in its config) gives the
-    transfer study's clean outcomes on its first seeds, so §6's across-task row rests on these files."""
+@pytest.mark.parametrize("ckpt", list(REPRODUCED), ids=[Path(c).name for c in REPRODUCED])
+def test_an_insertion_checkpoint_reproduces_its_committed_clean_episodes(ckpt, tmp_path):
+    """A committed insertion victim (weights and inference mode in its config) gives its study's clean
+    episodes on the first seeds, outcome and length alike, so the rows built on it rest on these files."""
     from lerobot_uao.cli import main as cli
 
-    ckpt = ROOT / POLICY_PATHS["insertion_transfer_eval.json"]
+    ckpt = ROOT / ckpt
+    inference, study_dir = REPRODUCED[str(ckpt.relative_to(ROOT))]
     config = json.loads((ckpt / "config.json").read_text())
-    assert config["n_action_steps"] == 1 and config["temporal_ensemble_coeff"] == 0.01
-    study = json.loads((ckpt / "transfer_eval" / "metrics.json").read_text())
+    assert {k: config[k] for k in inference} == inference
+    study = json.loads((ckpt / study_dir / "metrics.json").read_text())
     n = 4
     rc = cli(
         [
@@ -101,6 +115,8 @@ def test_the_insertion_checkpoint_reproduces_its_committed_clean_episodes(tmp_pa
     )
     assert rc == 0
     (row,) = json.loads((tmp_path / "metrics.json").read_text())["rows"]
-    committed = [e["clean_success"] for e in study["rows"][0]["per_episode"]][:n]
-    assert [e["clean_success"] for e in row["per_episode"]] == committed
-    assert sorted(set(committed)) == [False, True]  # the seeds hold both outcomes: not vacuous
+    keys = ("seed", "clean_success", "n_steps_clean")
+    committed = [tuple(e[k] for k in keys) for e in study["rows"][0]["per_episode"][:n]]
+    assert [tuple(e[k] for k in keys) for e in row["per_episode"]] == committed
+    # Not vacuous: the episodes differ in outcome or, for a victim that solves them all, in length.
+    assert len({c[1:] for c in committed}) > 1
