@@ -80,8 +80,14 @@ def test_documents_name_only_configs_and_files_that_exist(doc):
 
 # Committed insertion checkpoints, their inference mode, and the study whose clean episodes they must give.
 REPRODUCED = {
-    "results/insertion_victim_warm": ({"n_action_steps": 1, "temporal_ensemble_coeff": 0.01}, "transfer_eval"),
-    "results/insertion_victim_long": ({"n_action_steps": 100, "temporal_ensemble_coeff": None}, "transfer_eval"),
+    "results/insertion_victim_warm": (
+        {"n_action_steps": 1, "temporal_ensemble_coeff": 0.01},
+        "transfer_eval",
+    ),
+    "results/insertion_victim_long": (
+        {"n_action_steps": 100, "temporal_ensemble_coeff": None},
+        "transfer_eval",
+    ),
 }
 
 

@@ -14,7 +14,11 @@ from lerobot_uao.envs.configs import AlohaUAOEnvConfig
 
 ROOT = Path(__file__).parents[2]
 RECIPES = sorted((ROOT / "configs" / "train").glob("*.json"))
-DOCS = [ROOT / "README.md", ROOT / "results" / "README.md", *(ROOT / "lerobot_uao" / "checkpoints").glob("*/README.md")]
+DOCS = [
+    ROOT / "README.md",
+    ROOT / "results" / "README.md",
+    *(ROOT / "lerobot_uao" / "checkpoints").glob("*/README.md"),
+]
 
 
 def test_there_are_recipes():
