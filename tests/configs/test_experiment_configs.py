@@ -79,31 +79,25 @@ def test_documents_name_only_configs_and_files_that_exist(doc):
         assert (base / target).is_file(), f"{doc} links to a missing file {target}"
 
 
-# Committed insertion checkpoints, their inference mode, and the study whose clean episodes they must give.
+# Committed insertion checkpoints and the inference mode their config carries; each must give its
+# transfer_eval study's clean episodes.
 REPRODUCED = {
-    "results/insertion_victim_warm": (
-        {"n_action_steps": 1, "temporal_ensemble_coeff": 0.01},
-        "transfer_eval",
-    ),
-    "results/insertion_victim_long": (
-        {"n_action_steps": 100, "temporal_ensemble_coeff": None},
-        "transfer_eval",
-    ),
+    "results/insertion_victim_warm": {"n_action_steps": 1, "temporal_ensemble_coeff": 0.01},
+    "results/insertion_victim_long": {"n_action_steps": 100, "temporal_ensemble_coeff": None},
 }
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("ckpt", list(REPRODUCED), ids=[Path(c).name for c in REPRODUCED])
-def test_an_insertion_checkpoint_reproduces_its_committed_clean_episodes(ckpt, tmp_path):
+@pytest.mark.parametrize(("ckpt", "inference"), REPRODUCED.items(), ids=[Path(c).name for c in REPRODUCED])
+def test_an_insertion_checkpoint_reproduces_its_committed_clean_episodes(ckpt, inference, tmp_path):
     """A committed insertion victim (weights and inference mode in its config) gives its study's clean
     episodes on the first seeds, outcome and length alike, so the rows built on it rest on these files."""
     from lerobot_uao.cli import main as cli
 
     ckpt = ROOT / ckpt
-    inference, study_dir = REPRODUCED[str(ckpt.relative_to(ROOT))]
     config = json.loads((ckpt / "config.json").read_text())
     assert {k: config[k] for k in inference} == inference
-    study = json.loads((ckpt / study_dir / "metrics.json").read_text())
+    study = json.loads((ckpt / "transfer_eval" / "metrics.json").read_text())
     n = 4
     rc = cli(
         [

@@ -9,7 +9,7 @@ import pytest
 from lerobot.configs.train import TrainPipelineConfig
 from lerobot.policies import factory  # noqa: F401  registers the policy types, as lerobot-train's imports do
 
-import lerobot_uao.envs.configs  # noqa: F401  registers `aloha_uao`, as lerobot-train's plugin discovery does
+# Importing it registers `aloha_uao`, as lerobot-train's plugin discovery does.
 from lerobot_uao.envs.configs import AlohaUAOEnvConfig
 
 ROOT = Path(__file__).parents[2]
@@ -34,8 +34,7 @@ def test_recipe_parses_and_trains_without_the_sphere(path):
     # The job name is the file's name, so outputs/train/<job> and the README's command agree.
     assert cfg.job_name == path.stem
     assert cfg.dataset.repo_id.startswith("lerobot-uao/"), "demonstrations this repository records"
-    raw = json.loads(path.read_text())
-    assert raw["scheduler"]["num_warmup_steps"] < raw["steps"]
+    assert cfg.scheduler.num_warmup_steps < cfg.steps
 
 
 @pytest.mark.parametrize("path", RECIPES, ids=[p.stem for p in RECIPES])
