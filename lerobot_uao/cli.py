@@ -25,6 +25,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "record_demos",
         "The scripted expert's successful episodes as a LeRobot training dataset.",
     ),
+    "print": (
+        "print_patch",
+        "The patch as a 3D model (GLB, OBJ, 3MF) and a paper wrap (PDF gores): print PATCH.",
+    ),
 }
 
 

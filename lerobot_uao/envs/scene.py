@@ -94,6 +94,32 @@ def uv_sphere(n_lat: int = 24, n_lon: int = 48) -> tuple[np.ndarray, np.ndarray,
     return np.array(verts), np.array(faces), texcoords, np.array(face_tex)
 
 
+def equirect_texel(directions: np.ndarray, texture_hw: tuple[int, int]) -> np.ndarray:
+    """The texel `uv_sphere`'s mapping shows in each direction of the sphere's frame.
+
+    Polar angle θ from +z selects the row, floor(θ / π · H), and longitude φ = atan2(y, x) in [0, 2π)
+    (counter-clockwise about +z from +x) selects the column, floor(φ / 2π · W); both are clamped to the
+    texture and the column wraps. At the poles every column meets; the column is then that of φ = 0.
+
+    Args:
+        directions: (..., 3) vectors in the sphere's frame (any length > 0).
+        texture_hw: The texture's (H, W).
+
+    Returns:
+        (..., 2) int64 (row, column).
+    """
+    d = np.asarray(directions, dtype=np.float64)
+    h, w = int(texture_hw[0]), int(texture_hw[1])
+    norm = np.linalg.norm(d, axis=-1)
+    theta = np.arccos(np.clip(d[..., 2] / norm, -1.0, 1.0))
+    phi = np.mod(np.arctan2(d[..., 1], d[..., 0]), 2.0 * np.pi)
+    # A hair above the exact value: a direction on a texel boundary (a mesh vertex on a ring whose
+    # angle is a multiple of the texel size) falls on the same side whatever the rounding of arccos.
+    row = np.clip(np.floor(theta / np.pi * h + 1e-9), 0, h - 1).astype(np.int64)
+    col = np.mod(np.floor(phi / (2.0 * np.pi) * w + 1e-9), w).astype(np.int64)
+    return np.stack([row, col], axis=-1)
+
+
 @dataclass(frozen=True)
 class SceneIds:
     """Ids of the elements the env drives at run time (resolved once after compiling)."""
