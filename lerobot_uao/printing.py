@@ -439,7 +439,7 @@ def layout_gores(gores: Gores, paper: str) -> GoreLayout:
 
     Raises:
         ValueError: The paper is unknown, or one gore does not fit on it (naming the largest diameter
-            or the gore count that would).
+            that would).
     """
     if paper not in PAPERS:
         raise ValueError(f"Paper {paper!r} is not known. Available: {sorted(PAPERS)}")
@@ -456,12 +456,7 @@ def layout_gores(gores: Gores, paper: str) -> GoreLayout:
             f"{paper} holds; the paper wrap on {paper} takes diameters up to {math.floor(max_d)} mm (leave "
             "`pdf` out of `formats` for a larger printed model)."
         )
-    if cell_w > avail_w:
-        need = math.ceil(2 * math.pi * gores.radius_mm / (avail_w - GAP_MM - tab - 2 * BLEED_MM))
-        raise ValueError(
-            f"`n_gores`={gores.n} makes gores {gores.width_mm:.0f} mm wide, more than {paper} holds; use "
-            f"`n_gores` >= {need}."
-        )
+    # With n >= 4 gores a gore is at most half as wide as it is long: the length is what must fit.
     per_row = int(avail_w // cell_w)
     rows = int(avail_h // cell_h)
     placements = []
@@ -659,15 +654,8 @@ def _scale_bar(pdf, x: float, y: float) -> None:
 # ------------------------------------------------------------------------------------------ preview
 
 
-def render_model_preview(obj_path: str | Path, hw: tuple[int, int] = (240, 240)) -> np.ndarray:
-    """Render the written OBJ (with its texture) in MuJoCo from four views: an independent read-back.
-
-    MuJoCo loads the OBJ and its PNG itself (not through trimesh), so the picture shows what another
-    program makes of the files. Views: from above (north pole), and from +x, +y, −x at the equator.
-
-    Returns:
-        (H, 4 W, 3) uint8, the views side by side.
-    """
+def preview_spec(obj_path: str | Path, hw: tuple[int, int] = (240, 240)):
+    """A MuJoCo spec holding the written OBJ and its PNG, loaded by MuJoCo itself, at the origin (+z up)."""
     import mujoco
 
     obj_path = Path(obj_path)
@@ -684,7 +672,26 @@ def render_model_preview(obj_path: str | Path, hw: tuple[int, int] = (240, 240))
     material.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "uao_texture"
     spec.add_mesh(name="uao_mesh", file=obj_path.name, scale=[1e-3] * 3)  # mm -> m
     spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname="uao_mesh", material="uao_material")
-    model = spec.compile()
+    return spec
+
+
+def render_model_preview(obj_path: str | Path, hw: tuple[int, int] = (240, 240)) -> np.ndarray:
+    """Render the written OBJ (with its texture) in MuJoCo from four views (`render_views`).
+
+    MuJoCo reads the OBJ and its PNG itself (not through trimesh), so the picture shows what another
+    program makes of the files: an independent read-back.
+    """
+    return render_views(preview_spec(obj_path, hw).compile(), hw)
+
+
+def render_views(model, hw: tuple[int, int] = (240, 240)) -> np.ndarray:
+    """A model's mesh at the origin from above (north pole) and from +x, +y, −x at the equator.
+
+    Returns:
+        (H, 4 W, 3) uint8, the views side by side.
+    """
+    import mujoco
+
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     radius_m = float(np.abs(model.mesh_vert).max())
