@@ -1004,6 +1004,8 @@ def record_demonstrations(
     metadata: dict[str, Any],
     batch_size: int = 1,
     on_commit: Callable[[list[int], list[EpisodeRecord]], None] | None = None,
+    reset_options: Callable[[int], dict[str, Any] | None] | None = None,
+    seed_metadata: Callable[[int], dict[str, Any]] | None = None,
 ) -> ExportSummary:
     """Keep the successful episodes of seeds `start_seed, start_seed + 1, ...` until `n_episodes` are stored.
 
@@ -1023,6 +1025,9 @@ def record_demonstrations(
         metadata: The constant part of the `uao/...` row.
         batch_size: Seeds rolled out together.
         on_commit: Called after each commit.
+        reset_options: Seed -> that episode's env reset options (e.g. the sphere's `texture` and
+            `sphere_scale`, `lerobot_uao.textures`); a function of the seed, so resuming shows the same.
+        seed_metadata: Seed -> `uao/...` values of that episode over `metadata` (e.g. the patch shown).
 
     Returns:
         The summary; `total < n_episodes` means `max_attempts` ran out.
@@ -1040,13 +1045,17 @@ def record_demonstrations(
     while kept < n_episodes and next_seed - start_seed < max_attempts:
         n = min(batch_size, max_attempts - (next_seed - start_seed))
         seeds = list(range(next_seed, next_seed + n))
-        results = backend.run(victim, seeds, record_frames=True, condition=condition)
+        options = None if reset_options is None else [reset_options(s) for s in seeds]
+        results = backend.run(
+            victim, seeds, reset_options_per_seed=options, record_frames=True, condition=condition
+        )
         wins = [r for r in results if r.success][: n_episodes - kept]
         records = [
             EpisodeRecord(
                 r,
                 {
                     **metadata,
+                    **(seed_metadata(int(r.seed)) if seed_metadata is not None else {}),
                     "uao/condition": condition,
                     "uao/seed": int(r.seed),
                     "uao/success": True,

@@ -7,12 +7,25 @@ aloha-sim victim is trained on: the `top` camera at 480x640, `faithful` renderin
 gym-aloha), 400-step episodes, no sphere -- the layout of LeRobot's `aloha_sim_*` datasets and of the ACT
 checkpoints trained on them. Seeds start at 0, clear of `lerobot-eval`'s default evaluation seeds (1000+).
 
+`--textures.type=random_colour|random_texture|patches` puts the UAO in the scene (at the env's placement
+rule, as in an attack) with a texture drawn per episode from the seed (`lerobot_uao/textures.py`): demos
+for hardening a victim. The scripted expert plans from the object poses and never looks at the images,
+so its actions are the same with and without the sphere (the physics is, too: the sphere never
+collides); the dataset records what was shown: `uao.sphere_present/pos/visible` per frame,
+`uao/patch_id` (the generator or the patch), `uao/patch_content_hash` and `uao/patch_revision` per
+episode, and the textures' settings in `meta/uao.json`.
+
 Usage examples:
 
 ```shell
 lerobot-uao record-demos --dataset.repo_id=me/aloha-uao-transfer-expert --n_episodes=50
 lerobot-uao record-demos --dataset.repo_id=me/insertion-demos --env.task=insertion \
     --env.cameras='[top,left_wrist,right_wrist]' --n_episodes=50 --dataset.push_to_hub=true
+# demonstrations with the sphere in the scene, its texture drawn per episode from the seed (hardening)
+lerobot-uao record-demos --dataset.repo_id=me/demos-random-colour --textures.type=random_colour
+lerobot-uao record-demos --dataset.repo_id=me/demos-random-texture --textures.type=random_texture
+lerobot-uao record-demos --dataset.repo_id=me/demos-patches --textures.type=patches \
+    --textures.paths='[results/colour/attack/patch,results/insertion_colour/attack/patch]'
 # then train on it with stock LeRobot
 lerobot-train --dataset.repo_id=me/aloha-uao-transfer-expert --policy.type=act --env.type=aloha_uao \
     --env.task=transfer_cube --policy.push_to_hub=false
@@ -28,6 +41,7 @@ from lerobot.configs import parser
 from lerobot_uao.envs.configs import AlohaUAOEnvConfig
 from lerobot_uao.envs.tasks import get_task
 from lerobot_uao.export import DatasetArgs, ExportWriter, dataset_features, record_demonstrations
+from lerobot_uao.patch import DEFAULT_RADIUS_M
 from lerobot_uao.rollout import LocalBackend
 from lerobot_uao.scripts.common import PatchArgs, exit_on_user_error
 from lerobot_uao.scripts.export import (
@@ -40,6 +54,7 @@ from lerobot_uao.scripts.export import (
     run_info,
     run_with_shorthands,
 )
+from lerobot_uao.textures import SphereTexturesConfig
 from lerobot_uao.victims import VictimConfig, make_victim
 
 # The scene's defaults that differ from `AlohaUAOEnvConfig`'s. draccus rebuilds a LeRobot `EnvConfig` from
@@ -59,8 +74,11 @@ class RecordDemosConfig:
     # The scene (default: top camera, 480x640, faithful, 400 steps, no sphere; `--env.sphere=true` adds it).
     env: AlohaUAOEnvConfig = field(default_factory=_demo_env)
     dataset: DatasetArgs = field(default_factory=DatasetArgs)
-    # The sphere's texture when `env.sphere=true` (default: mid-grey).
+    # The sphere's texture when `env.sphere=true` (default: mid-grey), the same in every episode.
     patch: PatchArgs = field(default_factory=PatchArgs)
+    # A texture per episode, drawn from the seed: random_colour, random_texture or patches
+    # (`--textures.paths=[...]`); puts the sphere in the scene. Unset: `patch` (or no sphere).
+    textures: SphereTexturesConfig | None = None
     # Successful episodes to keep.
     n_episodes: int = 50
     # Seeds to try at most (default: 2 x n_episodes); the run stops short, with exit code 1, past it.
@@ -91,8 +109,9 @@ def record_demos_main(cfg: RecordDemosConfig) -> int:
         raise ValueError(f"`max_attempts` must be >= 1, got {max_attempts}.")
     if cfg.batch_size < 1:
         raise ValueError(f"`batch_size` must be >= 1, got {cfg.batch_size}.")
+    per_seed = _per_episode_textures(cfg)
     condition = "adversarial" if cfg.env.sphere else "clean"
-    resolved = resolve_sphere_patch(cfg, cfg.env.sphere)
+    resolved = None if per_seed is not None else resolve_sphere_patch(cfg, cfg.env.sphere)
     if resolved is not None:
         print(f"patch {resolved.describe()}")
         cfg.env.patch_path = str(resolved.local_dir)
@@ -105,6 +124,7 @@ def record_demos_main(cfg: RecordDemosConfig) -> int:
         "victim": victim.name,
         "expert_plan_length": cfg.expert_plan_length,
         "patch_content_hash": patch_cols["uao/patch_content_hash"],
+        "textures": None if cfg.textures is None else cfg.textures.identity(),
     }
     metadata = {"uao/task": cfg.env.task, "uao/mode": cfg.env.mode, "uao/victim": victim.name, **patch_cols}
     writer = ExportWriter.open(
@@ -135,6 +155,7 @@ def record_demos_main(cfg: RecordDemosConfig) -> int:
             metadata,
             batch_size=cfg.batch_size,
             on_commit=print_commit,
+            **(per_seed or {}),
         )
         print_summary(repo_id, root, summary.added)
         if summary.total < cfg.n_episodes:
@@ -148,7 +169,12 @@ def record_demos_main(cfg: RecordDemosConfig) -> int:
         description = (
             f"lerobot-uao record-demos: {summary.total} successful scripted-expert episodes in `aloha_uao` "
             f"({cfg.env.task}, {cfg.env.mode}, cameras {list(cfg.env.cameras)}, "
-            f"{cfg.env.observation_height}x{cfg.env.observation_width}), seeds from {cfg.seed}."
+            f"{cfg.env.observation_height}x{cfg.env.observation_width}), seeds from {cfg.seed}"
+            + (
+                "."
+                if cfg.textures is None
+                else f", the sphere with per-episode textures {cfg.textures.identity()}."
+            )
         )
         finish(writer, cfg.dataset, ["lerobot-uao", "aloha", cfg.env.task, "demonstrations"], description)
     except KeyboardInterrupt:
@@ -162,6 +188,36 @@ def record_demos_main(cfg: RecordDemosConfig) -> int:
         backend.close()
         writer.close()
     return 0
+
+
+def _per_episode_textures(cfg: RecordDemosConfig) -> dict[str, Any] | None:
+    """With `cfg.textures`: put the sphere in the scene and return `record_demonstrations`' per-seed hooks.
+
+    The scene's texture size becomes the textures'; a patch is shown at its own radius (`sphere_scale`
+    over the env's), a generated texture at the env's (`env.radius_m`, default 3 cm).
+    """
+    textures = cfg.textures
+    if textures is None:
+        return None
+    textures.check()
+    if cfg.patch.path is not None or cfg.env.patch_path is not None:
+        raise ValueError(
+            "Pass the sphere's texture once: `--textures.type=...` (one per episode) or `--patch.path` "
+            "(the same in every episode), not both."
+        )
+    cfg.env.sphere = True
+    cfg.env.texture_hw = list(textures.texture_hw())
+    base_radius_m = cfg.env.radius_m if cfg.env.radius_m is not None else DEFAULT_RADIUS_M
+    print(f"textures {textures.type}: {textures.identity()}, drawn per episode from the seed")
+
+    def reset_options(seed: int) -> dict[str, Any]:
+        shown = textures.shown(seed)
+        options: dict[str, Any] = {"texture": shown.texture}
+        if shown.radius_m is not None:
+            options["sphere_scale"] = shown.radius_m / base_radius_m
+        return options
+
+    return {"reset_options": reset_options, "seed_metadata": lambda seed: textures.shown(seed).columns()}
 
 
 main = exit_on_user_error(lambda: run_with_shorthands(record_demos_main, defaults=DEMO_ENV_FLAGS))

@@ -13,6 +13,7 @@ import pytest
 from lerobot_uao import export as ex
 from lerobot_uao.cli import main
 from lerobot_uao.envs.configs import AlohaUAOEnvConfig
+from lerobot_uao.patch import Patch
 from lerobot_uao.rollout import LocalBackend
 from lerobot_uao.scripts.record_demos import RecordDemosConfig
 from lerobot_uao.victims import VictimConfig, make_victim
@@ -173,3 +174,86 @@ def test_stock_lerobot_train_starts_from_the_demos(demos, tmp_path):
         ("clean", str(ckpt)),
         ("adversarial", str(ckpt)),
     ]
+
+
+# ------------------------------------------------------------------ the sphere in the demonstrations
+
+
+def frames(root):
+    """Per-frame columns of a dataset, read from its parquet files (no video decoding)."""
+    import pyarrow.parquet as pq
+
+    tables = [pq.read_table(p).to_pydict() for p in sorted((Path(root) / "data").glob("*/*.parquet"))]
+    return {k: [v for t in tables for v in t[k]] for k in tables[0]}
+
+
+def actions_by_seed(root):
+    rows = {r["episode_index"]: r["uao/seed"] for r in ex.read_episodes(root)}
+    data = frames(root)
+    out: dict[int, list] = {}
+    for ep, action in zip(data["episode_index"], data["action"], strict=True):
+        out.setdefault(rows[ep], []).append(action)
+    return {seed: np.asarray(a, np.float32) for seed, a in out.items()}
+
+
+@pytest.mark.parametrize(
+    ("flags", "kind"),
+    [
+        (["--textures.type=random_colour"], "random_colour"),
+        (["--textures.type=random_texture", "--textures.hw=[8,8]"], "random_texture"),
+        ([], "patches"),
+    ],
+)
+def test_sphere_textures_are_recorded_and_leave_the_experts_actions_unchanged(demos, tmp_path, flags, kind):
+    from lerobot_uao.textures import PatchesConfig, RandomColourConfig, RandomTextureConfig
+
+    if kind == "patches":
+        small = Patch(np.array([[[1.0, 0.0, 0.0]]], np.float32), radius_m=0.02).save(tmp_path / "red")
+        big = Patch.random(seed=3, hw=(4, 4), radius_m=0.04).save(tmp_path / "noise")
+        flags = ["--textures.type=patches", f"--textures.paths=[{small},{big}]"]
+        textures = PatchesConfig(paths=[str(small), str(big)])
+    else:
+        textures = RandomColourConfig() if kind == "random_colour" else RandomTextureConfig(hw=[8, 8])
+    root = tmp_path / "ds"
+    assert record(root, "--n_episodes=2", *flags) == 0
+    rows = ex.read_episodes(root)
+    assert [r["uao/seed"] for r in rows] == [0, 1]
+    for r in rows:
+        shown = textures.shown(r["uao/seed"])  # what the seed shows, recomputed from the seed alone
+        assert r["uao/condition"] == "adversarial"
+        assert r["uao/patch_id"] == shown.patch_id and r["uao/patch_content_hash"] == shown.content_hash
+    if kind != "patches":
+        assert rows[0]["uao/patch_id"] == kind
+        assert rows[0]["uao/patch_content_hash"] != rows[1]["uao/patch_content_hash"]
+    manifest = json.loads((root / ex.MANIFEST_PATH).read_text())
+    assert manifest["identity"]["textures"] == textures.identity()
+    assert manifest["identity"]["env.sphere_pos_m"] is None  # the env's own placement rule
+    data = frames(root)
+    assert all(p is True for p in data["uao.sphere_present"])
+    z = {ep: pos[2] for ep, pos in zip(data["episode_index"], data["uao.sphere_pos"], strict=True)}
+    for r in rows:
+        # Resting on the table at the radius it was shown at (a patch's own, else 3 cm).
+        radius = textures.shown(r["uao/seed"]).radius_m or 0.03
+        assert z[r["episode_index"]] == pytest.approx(radius, abs=1e-6)
+    # The expert never looks: its actions are those of the sphere-free demos, bit for bit.
+    clean, shown = actions_by_seed(demos), actions_by_seed(root)
+    for seed in (0, 1):
+        np.testing.assert_array_equal(shown[seed], clean[seed])
+
+
+def test_sphere_textures_user_errors_are_one_line(tmp_path, capsys):
+    patch = Patch.random(seed=0, hw=(2, 2)).save(tmp_path / "p")
+    cases = [
+        (["--textures.type=random_colour", f"--patch.path={patch}"], "error: Pass the sphere's texture once"),
+        (["--textures.type=patches"], "error: `textures.paths` must name at least one patch"),
+        (
+            ["--textures.type=random_texture", "--textures.hw=[0,4]"],
+            "error: `textures.hw` must be [height, width]",
+        ),
+        (["--textures.type=patches", f"--textures.paths=[{tmp_path / 'nope'}]"], "error: "),
+    ]
+    for flags, message in cases:
+        assert record(tmp_path / "ds", "--n_episodes=1", *flags) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith(message) and "\n" not in err, err
+    assert not (tmp_path / "ds").exists()
