@@ -1,5 +1,12 @@
-"""`configs/train/`: every victim recipe parses into `lerobot-train`'s own `TrainPipelineConfig`, trains on
-the sphere-free scene, and is written up where a reader will look for how a victim was made."""
+"""`configs/train/`: every recipe parses into `lerobot-train`'s own `TrainPipelineConfig`, evaluates on the
+sphere-free scene, and is written up where a reader will look for how a victim was made.
+
+Two kinds of recipe. A *victim* recipe trains on sphere-free demonstrations: a victim that saw the sphere
+in its demonstrations would confound every attack measured on it. A *hardening* recipe (`*_hardened.json`)
+is the deliberate exception: it fine-tunes a shipped victim on demonstrations recorded with the sphere
+(`lerobot-uao record-demos --textures.type=...`), to measure how far that defends against the attack.
+Both evaluate on the sphere-free scene during training (`env.sphere=false`): the clean success a hardened
+victim must keep. The kind is read from the file's name and checked against the documented commands."""
 
 import json
 from pathlib import Path
@@ -14,6 +21,7 @@ from lerobot_uao.envs.configs import AlohaUAOEnvConfig
 
 ROOT = Path(__file__).parents[2]
 RECIPES = sorted((ROOT / "configs" / "train").glob("*.json"))
+HARDENING_SUFFIX = "_hardened"
 DOCS = [
     ROOT / "README.md",
     ROOT / "results" / "README.md",
@@ -26,10 +34,10 @@ def test_there_are_recipes():
 
 
 @pytest.mark.parametrize("path", RECIPES, ids=[p.stem for p in RECIPES])
-def test_recipe_parses_and_trains_without_the_sphere(path):
+def test_recipe_parses_and_evaluates_without_the_sphere(path):
     cfg = draccus.parse(config_class=TrainPipelineConfig, config_path=path, args=[])
     assert isinstance(cfg.env, AlohaUAOEnvConfig)
-    # A victim that saw the sphere in its demonstrations would confound every attack measured on it.
+    # In-training evaluation is the clean condition (for a hardened victim: the clean SR it must keep).
     assert cfg.env.sphere is False
     # The job name is the file's name, so outputs/train/<job> and the README's command agree.
     assert cfg.job_name == path.stem
@@ -44,3 +52,20 @@ def test_recipe_is_documented_with_its_dataset(path):
     assert f"configs/train/{path.name}" in text, f"no README says how {path.name} is run"
     repo_id = json.loads(path.read_text())["dataset"]["repo_id"]
     assert f"--dataset.repo_id={repo_id}" in text, f"no README records the demonstrations {repo_id}"
+    recorded = [
+        c for c in commands(text, f"--dataset.repo_id={repo_id}") if c.startswith("lerobot-uao record-demos")
+    ]
+    assert recorded, f"no README gives the record-demos command of {repo_id}"
+    trained = commands(text, f"--config_path=configs/train/{path.name}")
+    if path.stem.endswith(HARDENING_SUFFIX):
+        # Demonstrations with the sphere, and a fine-tune of a shipped victim.
+        assert all("--textures.type=" in c for c in recorded), recorded
+        assert any("--policy.path=lerobot_uao/checkpoints/" in c for c in trained), trained
+    else:
+        assert not any("--textures" in c or "--env.sphere=true" in c for c in recorded), recorded
+
+
+def commands(text: str, flag: str) -> list[str]:
+    """The shell commands of `text` (backslash-continued lines joined) that hold `flag` as a whole word."""
+    joined = text.replace("\\\n", " ")
+    return [" ".join(line.split()) for line in joined.splitlines() if flag in line.split()]
