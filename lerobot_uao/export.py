@@ -171,7 +171,8 @@ EPISODE_COLUMNS = {
     "uao/task": "the env task (transfer_cube, insertion)",
     "uao/mode": "easy or hard",
     "uao/victim": "the victim's name (checkpoint path, policy type or expert)",
-    "uao/patch_id": "the sphere's patch: Hub repo id or directory ('' if none)",
+    "uao/patch_id": "the sphere's patch: Hub repo id or directory, or the per-episode texture generator "
+    "(random_colour, random_texture; record-demos --textures.type) ('' if none)",
     "uao/patch_content_hash": "the patch's texture content hash ('' if none)",
     "uao/patch_revision": "the Hub commit sha the patch was downloaded at ('' if local or none)",
 }
