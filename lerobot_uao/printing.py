@@ -42,12 +42,14 @@ Example:
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
 import json
+import locale
 import math
 import zipfile
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -258,10 +260,29 @@ def write_obj(directory: str | Path, mesh: SphereMesh, image: Image.Image) -> li
     return [*written, bundle]
 
 
+@contextlib.contextmanager
+def preserved_locale() -> Iterator[None]:
+    """Restore the C locale on exit: lib3mf sets it to "C" when it writes or reads and leaves it so.
+
+    Left alone, that switches Python's default text encoding (`locale.getpreferredencoding`) to ASCII
+    for the rest of the process, and every later `Path.read_text()` of a UTF-8 file fails.
+    """
+    saved = locale.setlocale(locale.LC_ALL)
+    try:
+        yield
+    finally:
+        locale.setlocale(locale.LC_ALL, saved)
+
+
 def write_3mf(
     path: str | Path, mesh: SphereMesh, image: Image.Image, title: str = "lerobot-uao sphere"
 ) -> Path:
     """The textured sphere as 3MF (mm, +z up, Materials extension texture2d, nearest filter), by lib3mf."""
+    with preserved_locale():
+        return _write_3mf(Path(path), mesh, image, title)
+
+
+def _write_3mf(path: Path, mesh: SphereMesh, image: Image.Image, title: str) -> Path:
     import ctypes
 
     import lib3mf
@@ -297,7 +318,6 @@ def write_3mf(
     obj.SetAllTriangleProperties([Lib3MF.TriangleProperties(gid, tri3(*c)) for c in corner_ids.tolist()])
     obj.SetObjectLevelProperty(gid, ids[0])
     model.AddBuildItem(obj, wrapper.GetIdentityTransform())
-    path = Path(path)
     model.QueryWriter("3mf").WriteToFile(str(path))
     return path
 

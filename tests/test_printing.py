@@ -1,5 +1,6 @@
 """`lerobot_uao.printing`: the printed sphere keeps the env's texture mapping, and the files load back."""
 
+import locale
 import math
 
 import mujoco
@@ -19,6 +20,7 @@ from lerobot_uao.printing import (
     colour_palette,
     gore_raster,
     layout_gores,
+    preserved_locale,
     preview_spec,
     render_views,
     sphere_mesh,
@@ -154,9 +156,12 @@ def test_3mf_loads_back_textured_watertight_in_mm(tmp_path):
     from lib3mf import Lib3MF
 
     patch = coded_patch()
+    before = locale.setlocale(locale.LC_ALL)
     path = write_3mf(tmp_path / "s.3mf", sphere_mesh(60.0, N_LAT), texture_image(texture_u8(patch)))
+    assert locale.setlocale(locale.LC_ALL) == before  # lib3mf's "C" locale does not leak out
     model = lib3mf.get_wrapper().CreateModel()
-    model.QueryReader("3mf").ReadFromFile(str(path))
+    with preserved_locale():
+        model.QueryReader("3mf").ReadFromFile(str(path))
     assert model.GetUnit() == Lib3MF.ModelUnit.MilliMeter
     objects = model.GetMeshObjects()
     assert objects.MoveNext()
