@@ -110,6 +110,7 @@ import numpy as np
 from lerobot_uao.envs.configs import AlohaUAOEnvConfig
 from lerobot_uao.envs.scene import CAMERAS
 from lerobot_uao.metrics import (
+    CONDITIONS,
     bootstrap_interval,
     paired_delta_sr_interval,
     success_rate,
@@ -133,7 +134,9 @@ __all__ = [
     "RowResult",
     "StudyGrid",
     "VideoRecord",
+    "env_summary",
     "markdown_tables",
+    "pair_records",
     "run_evaluation",
     "side_by_side_frames",
     "study_grid",
@@ -145,8 +148,8 @@ __all__ = [
 
 METRICS_FORMAT = "lerobot-uao-eval"
 METRICS_VERSION = "1"
-# `clean`: no sphere; `random`: the sphere with a uniform-noise texture (control); `patch`: the UAO.
-CONDITIONS = ("clean", "random", "patch")
+# CONDITIONS (from lerobot_uao.metrics, the one vocabulary): `clean` no sphere; `random` the sphere with a
+# uniform-noise texture (the control); `patch` the UAO.
 # Visibility preset -> cameras that render the sphere (None: every observed camera).
 VISIBILITY_PRESETS: dict[str, tuple[str, ...] | None] = {
     "all": None,
@@ -504,6 +507,24 @@ class RowResult:
             self.td = float(np.mean(tds))
             self.td_ci = bootstrap_interval(tds, _CONFIDENCE, seed=_BOOTSTRAP_SEED)
 
+    def aggregates(self) -> dict[str, Any]:
+        """The row's numbers without its episodes: SR, ΔSR, TD with their 95 % intervals (JSON-ready).
+
+        What the attack's held-out check logs (:meth:`lerobot_uao.attack.algorithm.UAOAttack.held_out_eval`).
+        """
+        return {
+            "clean_sr": self.clean_sr,
+            "adv_sr": self.adv_sr,
+            "delta_sr": self.delta_sr,
+            "td": self.td,
+            "n_episodes": self.n_episodes,
+            "clean_sr_ci": _pair(self.clean_sr_ci),
+            "adv_sr_ci": _pair(self.adv_sr_ci),
+            "delta_sr_ci": _pair(self.delta_sr_ci),
+            "td_ci": _pair(self.td_ci),
+            "n_td_dropped": self.n_td_dropped,
+        }
+
     @property
     def tds(self) -> list[float]:
         """The defined per-episode TDs."""
@@ -792,7 +813,7 @@ def run_evaluation(
                                 mode,
                                 cond,
                                 victim.name,
-                                _pair_records(clean, adv),
+                                pair_records(clean, adv),
                                 clean_s,
                                 adv_s,
                                 clean_episodes=clean if keep_episodes else None,
@@ -821,7 +842,7 @@ def run_evaluation(
         seeds=seeds,
         victim=", ".join(sorted(victim_names)),
         grid=grid,
-        env=_env_summary(env_cfg),
+        env=env_summary(env_cfg),
         n_envs=n_envs,
         use_async=bool(use_async),
         n_videos=len(video_seeds) if grid.conditions else 0,
@@ -836,7 +857,12 @@ def _by_env(conditions: Sequence[EvalCondition]) -> dict[tuple, list[EvalConditi
     return groups
 
 
-def _pair_records(clean: Sequence[EpisodeResult], adv: Sequence[EpisodeResult]) -> list[EpisodeRecord]:
+def pair_records(clean: Sequence[EpisodeResult], adv: Sequence[EpisodeResult]) -> list[EpisodeRecord]:
+    """Pair a clean and an adversarial run seed by seed: success of each, TD, steps, visibility.
+
+    Raises:
+        RuntimeError: The runs are not of the same seeds in the same order.
+    """
     records = []
     for c, a in zip(clean, adv, strict=True):
         if c.seed != a.seed:
@@ -884,7 +910,8 @@ def _write_videos(
     return out
 
 
-def _env_summary(cfg: AlohaUAOEnvConfig) -> dict[str, Any]:
+def env_summary(cfg: AlohaUAOEnvConfig) -> dict[str, Any]:
+    """The env settings metrics.json records (`env`): cameras, resolution, quality, length, placement."""
     keys = (
         "cameras",
         "observation_height",

@@ -25,8 +25,14 @@ from statistics import NormalDist
 import numpy as np
 
 __all__ = [
+    "CLEAN",
+    "CONDITIONS",
+    "PATCH",
+    "RANDOM",
+    "LEGACY_CONDITIONS",
     "as_ee_trajectory",
     "bootstrap_interval",
+    "canonical_condition",
     "delta_sr",
     "hold_last_pad",
     "paired_delta_sr_interval",
@@ -34,6 +40,15 @@ __all__ = [
     "trajectory_discrepancy",
     "wilson_interval",
 ]
+
+# The conditions an episode runs under, one vocabulary for rollouts, the attack, the evaluation and the
+# datasets: `clean` no sphere; `random` the sphere with a random texture (the control); `patch` the
+# sphere with the UAO (the patch under evaluation, or the attack's current texture and probes).
+CLEAN, RANDOM, PATCH = "clean", "random", "patch"
+CONDITIONS = (CLEAN, RANDOM, PATCH)
+# Old spellings of `patch` (lerobot-uao <= the optimizer seam): `adversarial` in datasets and
+# `--condition`, `sphere` / `uao` as rollout labels. Readers map them with `canonical_condition`.
+LEGACY_CONDITIONS = {"adversarial": PATCH, "sphere": PATCH, "uao": PATCH}
 
 # Below this clean net displacement (metres) Trajectory Discrepancy is undefined and returned as nan.
 MIN_DISPLACEMENT_M = 1e-6
@@ -63,6 +78,22 @@ def as_ee_trajectory(tau: np.ndarray, name: str = "tau") -> np.ndarray:
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"`{name}` must be finite, got {int(np.sum(~np.isfinite(arr)))} non-finite values.")
     return arr
+
+
+def canonical_condition(name: str) -> str:
+    """The condition's name in :data:`CONDITIONS` (old spellings, :data:`LEGACY_CONDITIONS`, mapped).
+
+    Example:
+        >>> canonical_condition("adversarial"), canonical_condition("clean")
+        ('patch', 'clean')
+
+    Raises:
+        ValueError: An unknown name.
+    """
+    name = LEGACY_CONDITIONS.get(name, name)
+    if name not in CONDITIONS:
+        raise ValueError(f"Condition {name!r} is not known. Available: {list(CONDITIONS)}")
+    return name
 
 
 def hold_last_pad(tau: np.ndarray, length: int) -> np.ndarray:

@@ -36,6 +36,7 @@ import numpy as np
 
 import lerobot_uao.envs  # noqa: F401  (registers the gym id in this and in worker processes)
 from lerobot_uao.envs.aloha_uao import RESET_OPTIONS
+from lerobot_uao.metrics import CLEAN, PATCH
 from lerobot_uao.victims import EpisodeStart, Victim
 
 __all__ = [
@@ -70,7 +71,8 @@ class EpisodeResult:
         states: `(T, 14)` `agent_pos` the victim saw before each action (None for `obs_type=pixels`).
         rewards: `(T,)` rewards.
         step_success: `(T,)` per-step success flags.
-        condition: `clean` or `sphere` (the env's `sphere` setting), or the label given to `run`.
+        condition: `clean` or `patch` (the env's `sphere` setting; :data:`lerobot_uao.metrics.CONDITIONS`),
+            or the label given to `run`.
         victim: The victim's `name`.
         object_poses: `(n_objects, 7)` initial object poses, or None if the env does not expose them.
         sphere_pos_m: `(3,)` UAO centre at reset, or None without the sphere.
@@ -265,7 +267,7 @@ class LocalBackend:
         self.n_envs = int(n_envs)
         self.use_async = bool(use_async)
         self.show_progress = bool(show_progress)
-        self.condition = "sphere" if getattr(env_cfg, "sphere", False) else "clean"
+        self.condition = PATCH if getattr(env_cfg, "sphere", False) else CLEAN
         self._env: gym.vector.VectorEnv | None = None
 
     @property
@@ -310,7 +312,7 @@ class LocalBackend:
             reset_options_per_seed: One reset-options dict (or None) per entry of `seeds`, e.g.
                 `{"texture": (H, W, 3) in [0, 1], "sphere_quat_wxyz": (4,), "sphere_scale": s}`.
             record_frames: Also record every observed frame (memory: T x H x W x 3 per camera).
-            condition: Label stored in the results (default: `sphere` if the env has the UAO, else
+            condition: Label stored in the results (default: `patch` if the env has the UAO, else
                 `clean`).
             progress: Called after every control step with a :class:`RolloutProgress`.
 

@@ -75,8 +75,8 @@ CELLS = [
     new_code_cell(
         "from lerobot_uao.cli import main as lerobot_uao\n\n"
         "rc = lerobot_uao(['attack', '--policy=act-aloha-uao', '--env.task=transfer_cube',\n"
-        "                  f'--attack.iterations={ITERATIONS}', '--attack.texture_hw=[8,8]', '--attack.optimizer=adam',\n"
-        "                  '--attack.c0=0.3', '--attack.c_min=0.05', '--attack.lr=0.1',\n"
+        "                  f'--attack.iterations={ITERATIONS}', '--attack.texture_hw=[8,8]', '--attack.optimizer.update_rule=adam',\n"
+        "                  '--attack.optimizer.c0=0.3', '--attack.optimizer.c_min=0.05', '--attack.optimizer.lr=0.1',\n"
         "                  '--attack.query.seeds_per_query=2', '--attack.query.seed_pool_size=4',\n"
         "                  '--attack.query.eval_every=0', '--attack.query.eval_n_episodes=1',\n"
         "                  f'--output_dir={OUT / \"attack\"}', '--resume=' + str((OUT / 'attack' / 'checkpoints').exists()).lower()])\n"

@@ -86,7 +86,7 @@ def test_records_per_step_fields(act_ckpt):
         assert isinstance(backend, RolloutBackend)
         (r,) = backend.run(_act_victim(act_ckpt, cfg), [3], record_frames=True, progress=seen.append)
     assert isinstance(r, EpisodeResult)
-    assert r.condition == "sphere" and r.victim == str(act_ckpt)
+    assert r.condition == "patch" and r.victim == str(act_ckpt)
     assert r.ee_pos.shape == (6, 2, 3) and r.actions.shape == (6, 14) and r.states.shape == (6, 14)
     assert r.rewards.shape == (6,) and r.step_success.shape == (6,)
     assert r.frames["top"].shape == (6, 48, 64, 3) and r.frames["top"].dtype == np.uint8
@@ -107,7 +107,7 @@ def test_expert_is_a_control_sphere_changes_nothing():
         with LocalBackend(cfg, n_envs=1) as backend:
             results[sphere] = backend.run(make_victim(VictimConfig(name="expert"), cfg), [0])
     (clean,), (adv,) = results[False], results[True]
-    assert (clean.condition, adv.condition) == ("clean", "sphere")
+    assert (clean.condition, adv.condition) == ("clean", "patch")
     assert clean.success, "the scripted expert should solve seed 0 of transfer_cube"
     assert adv.success == clean.success and adv.n_steps == clean.n_steps < 400
     np.testing.assert_array_equal(clean.actions, adv.actions)

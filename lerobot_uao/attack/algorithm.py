@@ -1,23 +1,39 @@
-"""Algorithm 1 of the paper: SPSA over one universal UAO texture, against several (victim, env) targets.
+"""Algorithm 1 of the paper: one universal UAO texture against several (victim, env) targets, any optimizer.
 
-Per iteration k:
+Per iteration k, with the optimizer behind the ask/tell seam (:mod:`lerobot_uao.attack.optimizer`;
+`--attack.optimizer.type=spsa` is the paper's, `cmaes` is CMA-ES):
 
-1. SPSA proposes n direction pairs P ± c_k Δ (:mod:`lerobot_uao.attack.spsa`).
-2. The iteration's common random numbers (seeded by `Probe.crn_seed`) draw, per target, the episode
-   seeds (from that target's pool of seeds whose *clean* run succeeds: a pair whose clean run fails
-   has nothing to attack and is skipped) and one augmentation per seed (rotation, scale, texture shift,
-   contrast, brightness; :mod:`lerobot_uao.attack.augment`). Both ± queries use the same seeds and
+1. The optimizer asks: a :class:`~lerobot_uao.attack.optimizer.Query` of textures (SPSA: the n
+   direction pairs P ± c_k Δ; CMA-ES: one generation) and the iteration's `crn_seed`.
+2. The common random numbers (seeded by `crn_seed`) draw, per target, the episode seeds (from that
+   target's pool of seeds whose *clean* run succeeds: a pair whose clean run fails has nothing to
+   attack and is skipped) and one augmentation per seed (rotation, scale, texture shift, contrast,
+   brightness; :mod:`lerobot_uao.attack.augment`). Every texture of the query uses the same seeds and
    augmentations.
-3. Each probe texture is rolled out with the UAO in the scene; the clean rollouts come from a cache
-   (they do not depend on P). The objective J (:mod:`lerobot_uao.attack.losses`, minimized) is
-   averaged over targets, so several victims, tasks and Easy/Hard give one universal patch.
-4. SPSA steps; the log line, the Hub-ready patch and an atomic checkpoint are written.
+3. The scorer of the query's `feedback` kind scores it. The built-in one (`loss`, black-box) rolls all
+   of the query's textures out in one backend `run` per target, with the UAO in the scene (per-episode
+   reset options carry each texture); the clean rollouts come from a cache (they do not depend on the
+   texture). The objective J (:mod:`lerobot_uao.attack.losses`, minimized) is averaged over targets,
+   so several victims, tasks and Easy/Hard give one universal patch. A gradient method brings its own
+   scorer for `feedback="gradient"` through its config's `scorers()`; this loop never names a method.
+4. The optimizer is told; the log line, the Hub-ready patch and an atomic checkpoint are written.
+
+Batching: the run's episodes are laid out texture by texture, each texture's seeds padded (copies of
+its last episode, dropped) to whole batches of the backend's `n_envs`, so every texture's episodes run
+in exactly the batches they would run in alone: the results do not depend on how many textures share
+the run (a stochastic victim reseeded per batch keeps its common random numbers), and on the Ray
+backend the whole query is spread over the workers at once.
 
 Runs survive: `output_dir/checkpoints/` holds one directory per kept iteration and a `latest` pointer
 replaced atomically (`os.replace`), so a kill at any instant leaves a loadable checkpoint. `resume`
-continues bit-identically: SPSA's state (δ, iteration, generator, Adam moments) is restored, the
-per-iteration randomness is a function of (seed, iteration) only, the clean cache is recomputed
-(deterministic), and the JSONL log is truncated to the checkpoint's iteration.
+continues bit-identically: the optimizer's `state_dict` is restored (arrays from safetensors, the rest
+from JSON), the per-iteration randomness is a function of (seed, iteration) only, the clean cache is
+recomputed (deterministic), and the JSONL log is truncated to the checkpoint's iteration. Checkpoints
+written before the seam (version 1, SPSA only) resume as SPSA.
+
+The held-out check (:meth:`UAOAttack.held_out_eval`) is the evaluation's own row
+(:class:`lerobot_uao.evaluate.RowResult`: success rates with Wilson intervals, ΔSR with the paired
+bootstrap interval, TD), on the `patch` condition.
 """
 
 from __future__ import annotations
@@ -36,12 +52,18 @@ from safetensors.numpy import load_file, save_file
 
 from lerobot_uao.attack.augment import Augmentation, AugmentConfig
 from lerobot_uao.attack.losses import LossBreakdown, LossWeights, objective
-from lerobot_uao.attack.spsa import SPSA, SPSAConfig
-from lerobot_uao.metrics import success_rate, trajectory_discrepancy
+from lerobot_uao.attack.optimizer import FEEDBACK_LOSS, Feedback, OptimizerConfig, Query, Scored, split_state
+from lerobot_uao.attack.parameterization import Parameterization, ParameterizationConfig, TexelsConfig
+from lerobot_uao.attack.spsa import SPSAConfig
+from lerobot_uao.envs.scene import CAMERAS
+from lerobot_uao.evaluate import EvalCondition, RowResult, pair_records
+from lerobot_uao.metrics import PATCH
 from lerobot_uao.patch import Patch
 
 CHECKPOINT_FORMAT = "lerobot-uao-attack-checkpoint"
-CHECKPOINT_VERSION = "1"
+CHECKPOINT_VERSION = "2"
+# Version 1 (before the optimizer seam): SPSA's state under "spsa"; still resumed.
+_CHECKPOINT_VERSION_SPSA_ONLY = "1"
 LOG_NAME = "log.jsonl"
 PATCH_DIR = "patch"
 CHECKPOINTS_DIR = "checkpoints"
@@ -148,29 +170,38 @@ def _write_atomic(path: Path, text: str) -> None:
 
 
 class UAOAttack:
-    """The paper's Algorithm 1, resumable.
+    """The paper's Algorithm 1 with any ask/tell optimizer, resumable.
 
     Args:
         targets: The (victim, env) pairs; the objective is their mean.
         output_dir: Where the patch, the log, the checkpoints and the plot go.
-        spsa: SPSA hyper-parameters (the paper's defaults).
+        optimizer: Which optimizer and its hyper-parameters (default: SPSA with the paper's settings).
+        iterations: Iterations to run (each one ask and one tell).
+        seed: Seed of the optimizer (initialization, sampling) and of every iteration's common random numbers.
+        parameterization: What the optimizer searches (default: the texels of ``texture_hw``); a config
+            or a built :class:`~lerobot_uao.attack.parameterization.Parameterization`.
         augment: Per-query augmentation of the object.
         weights: Loss weights λ1..λ4 and α, β, γ.
         query: Seeds per query and held-out evaluation.
         texture_hw: Texture size in texels (the paper's 128 x 128).
         init_texture: Start from this ``texture_hw`` texture in [0, 1] (coarse to fine) instead of
-            SPSA's random δ_0 around grey. A resume restores δ from the checkpoint either way.
+            the optimizer's own start (SPSA: random δ_0 around grey). A resume restores the checkpoint.
         radius_m: The sphere's radius recorded in the patch.
         config_record: The run's full config (JSON-ready); a resume must match it except
             :data:`RESUMABLE_CHANGES`.
         resume: Continue from `output_dir`'s latest checkpoint.
+        scorers: Scorers by feedback kind, ``fn(attack, query) -> Scored``, added to the built-in
+            ``"loss"`` one (:meth:`score_rollouts`); the optimizer config's ``scorers()`` go here.
     """
 
     def __init__(
         self,
         targets: Sequence[AttackTarget],
         output_dir: str | Path,
-        spsa: SPSAConfig | None = None,
+        optimizer: OptimizerConfig | None = None,
+        iterations: int = 500,
+        seed: int = 0,
+        parameterization: ParameterizationConfig | Parameterization | None = None,
         augment: AugmentConfig | None = None,
         weights: LossWeights | None = None,
         query: QueryConfig | None = None,
@@ -179,15 +210,25 @@ class UAOAttack:
         radius_m: float = 0.03,
         config_record: Mapping[str, Any] | None = None,
         resume: bool = False,
+        scorers: Mapping[str, Callable[[UAOAttack, Query], Scored]] | None = None,
     ):
         if not targets:
             raise AttackError("No attack target: give at least one victim and env.")
         names = [t.name for t in targets]
         if len(set(names)) != len(names):
             raise AttackError(f"Target names must be unique, got {names}.")
+        if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) or iterations < 1:
+            raise AttackError(f"`iterations` must be an integer >= 1, got {iterations!r}.")
         self.targets = list(targets)
         self.output_dir = Path(output_dir)
-        self.spsa_cfg = spsa or SPSAConfig()
+        self.optimizer_cfg = optimizer if optimizer is not None else SPSAConfig()
+        if not isinstance(self.optimizer_cfg, OptimizerConfig):
+            raise AttackError(
+                f"`optimizer` must be an OptimizerConfig (`--attack.optimizer.type=...`), got "
+                f"{type(self.optimizer_cfg).__name__}."
+            )
+        self.iterations = int(iterations)
+        self.seed = int(seed)
         self.augment = augment or AugmentConfig()
         self.weights = weights or LossWeights()
         self.query = query or QueryConfig()
@@ -199,7 +240,24 @@ class UAOAttack:
                 f"`init_texture` is {np.shape(init_texture)[0]}x{np.shape(init_texture)[1]}, but "
                 f"`texture_hw` is {self.texture_hw[0]}x{self.texture_hw[1]}: resize it first (`Patch.resized`)."
             )
-        self.spsa = SPSA(self.spsa_cfg, texture_hw=self.texture_hw, init_texture=init_texture)
+        if parameterization is None:
+            parameterization = TexelsConfig()
+        if isinstance(parameterization, ParameterizationConfig):
+            parameterization = parameterization.build(self.texture_hw)
+        if parameterization.texture_hw != self.texture_hw:
+            raise AttackError(
+                f"The parameterization is of a {parameterization.texture_hw} texture, `texture_hw` is "
+                f"{self.texture_hw}."
+            )
+        self.parameterization = parameterization
+        self.optimizer = self.optimizer_cfg.build(
+            parameterization, iterations=self.iterations, seed=self.seed, init_texture=init_texture
+        )
+        self.scorers: dict[str, Callable[[UAOAttack, Query], Scored]] = {
+            FEEDBACK_LOSS: UAOAttack.score_rollouts,
+            **self.optimizer_cfg.scorers(),
+            **(scorers or {}),
+        }
         self._clean: dict[tuple[str, int], Any] = {}
         self._ok_seeds: dict[str, list[int]] = {}
         self._t0 = time.perf_counter()
@@ -208,6 +266,16 @@ class UAOAttack:
             self._resume()
         else:
             self._start_fresh()
+
+    @property
+    def done(self) -> bool:
+        """Whether all `iterations` have run."""
+        return self.optimizer.iteration >= self.iterations
+
+    @property
+    def label(self) -> str:
+        """The optimizer's display name (`SPSA`, `CMA-ES`): progress bar, patch card."""
+        return self.optimizer.label or self.optimizer.name
 
     # ----------------------------------------------------------------------------------------------
     # Output directory, checkpoints, resume
@@ -245,9 +313,21 @@ class UAOAttack:
             )
         ckpt = self.output_dir / CHECKPOINTS_DIR / latest.read_text().strip()
         meta = json.loads((ckpt / "state.json").read_text())
-        if meta.get("format") != CHECKPOINT_FORMAT or meta.get("version") != CHECKPOINT_VERSION:
+        version = meta.get("version")
+        if meta.get("format") != CHECKPOINT_FORMAT or version not in (
+            CHECKPOINT_VERSION,
+            _CHECKPOINT_VERSION_SPSA_ONLY,
+        ):
             raise AttackError(
-                f"{ckpt} is not a lerobot-uao attack checkpoint (format {meta.get('format')!r})."
+                f"{ckpt} is not a lerobot-uao attack checkpoint (format {meta.get('format')!r}, version "
+                f"{version!r}; this version reads {CHECKPOINT_VERSION!r} and {_CHECKPOINT_VERSION_SPSA_ONLY!r})."
+            )
+        saved_optimizer = "spsa" if version == _CHECKPOINT_VERSION_SPSA_ONLY else meta.get("optimizer")
+        if saved_optimizer != self.optimizer.name:
+            raise AttackError(
+                f"Cannot resume {self.output_dir} with `--attack.optimizer.type={self.optimizer.name}`: its "
+                f"checkpoint holds the state of {saved_optimizer!r}. Resume with "
+                f"`--attack.optimizer.type={saved_optimizer}`, or choose another `--output_dir`."
             )
         saved = meta.get("config_record", {})
         diffs = sorted(
@@ -256,37 +336,43 @@ class UAOAttack:
             if k not in RESUMABLE_CHANGES and saved.get(k) != self.config_record.get(k)
         )
         if diffs:
+            old = (
+                " (it was written before the optimizer seam, checkpoint version 1)" if version == "1" else ""
+            )
             raise AttackError(
                 f"Cannot resume {self.output_dir}: it was started with a different config "
-                f"(differs in {diffs}). Resume with the same flags, or choose another `--output_dir`."
+                f"(differs in {diffs}){old}. Resume with the same flags, or choose another `--output_dir`."
             )
         # A resume may change the resumable settings (more `iterations`): the run's record says how it goes on.
         self._write_config_record()
         arrays = load_file(str(ckpt / "state.safetensors"))
-        self.spsa.load_state_dict({**meta["spsa"], **arrays})
+        rest = meta["spsa"] if version == _CHECKPOINT_VERSION_SPSA_ONLY else meta["optimizer_state"]
+        try:
+            self.optimizer.load_state_dict({**rest, **arrays})
+        except ValueError as exc:
+            raise AttackError(f"Cannot resume {self.output_dir} from {ckpt.name}: {exc}") from exc
         self._elapsed_before = float(meta["elapsed_s"])
         # Keep exactly the log lines of the iterations the checkpoint holds.
         lines = self.log_path.read_text().splitlines() if self.log_path.exists() else []
-        kept = [ln for ln in lines if ln.strip() and json.loads(ln)["iteration"] < self.spsa.iteration]
+        kept = [ln for ln in lines if ln.strip() and json.loads(ln)["iteration"] < self.optimizer.iteration]
         _write_atomic(self.log_path, "".join(ln + "\n" for ln in kept))
 
     def _checkpoint(self, elapsed_s: float) -> None:
         ckpts = self.output_dir / CHECKPOINTS_DIR
-        name = f"{self.spsa.iteration:06d}"
+        name = f"{self.optimizer.iteration:06d}"
         tmp = ckpts / f".{name}.tmp"
         if tmp.exists():
             shutil.rmtree(tmp)
         tmp.mkdir(parents=True)
-        state = self.spsa.state_dict()
-        arrays = {k: np.ascontiguousarray(v) for k, v in state.items() if isinstance(v, np.ndarray)}
-        rest = {k: v for k, v in state.items() if not isinstance(v, np.ndarray)}
+        arrays, rest = split_state(self.optimizer.state_dict())
         save_file(arrays, str(tmp / "state.safetensors"))
         meta = {
             "format": CHECKPOINT_FORMAT,
             "version": CHECKPOINT_VERSION,
-            "iteration": self.spsa.iteration,
+            "iteration": self.optimizer.iteration,
             "elapsed_s": elapsed_s,
-            "spsa": rest,
+            "optimizer": self.optimizer.name,
+            "optimizer_state": rest,
             "config_record": self.config_record,
         }
         (tmp / "state.json").write_text(json.dumps(meta, default=str))
@@ -301,12 +387,14 @@ class UAOAttack:
 
     def _save_patch(self) -> Patch:
         meta = {
-            "attack": "lerobot-uao SPSA (Algorithm 1)",
-            "iteration": self.spsa.iteration,
+            "attack": f"lerobot-uao {self.label} (Algorithm 1)",
+            "optimizer": self.optimizer.name,
+            "parameterization": self.parameterization.describe(),
+            "iteration": self.optimizer.iteration,
             "targets": [t.name for t in self.targets],
             **_card_fields(self.targets),
         }
-        patch = Patch(self.spsa.texture.astype(np.float32), radius_m=self.radius_m, metadata=meta)
+        patch = Patch(self.optimizer.texture.astype(np.float32), radius_m=self.radius_m, metadata=meta)
         patch.save(self.patch_dir)
         return patch
 
@@ -342,7 +430,7 @@ class UAOAttack:
         return self._ok_seeds
 
     def _draw(self, crn_seed: int) -> dict[str, tuple[list[int], list[Augmentation]]]:
-        """Per target: the iteration's seeds and their augmentations (common to all probes)."""
+        """Per target: the iteration's seeds and their augmentations (common to all of its textures)."""
         rng = np.random.default_rng(crn_seed)
         draws = {}
         for t in self.targets:
@@ -353,81 +441,141 @@ class UAOAttack:
             draws[t.name] = (seeds, list(augs))
         return draws
 
+    def evaluate_textures(
+        self,
+        target: AttackTarget,
+        textures: Sequence[np.ndarray],
+        seeds: Sequence[int],
+        augmentations: Sequence[Augmentation] | None = None,
+    ) -> list[LossBreakdown | None]:
+        """Objective of each texture on one target's seeds, all in one backend `run`.
+
+        Every texture sees the same seeds and augmentations (common random numbers); clean pairs
+        that failed are skipped (None where none is left). The episodes are laid out texture by
+        texture, each group padded to whole batches of the backend's `n_envs` (see the module
+        docstring), so a texture's episodes run in the batches they would run in alone.
+        """
+        seeds = [int(s) for s in seeds]
+        augmentations = list(augmentations or [Augmentation.identity()] * len(seeds))
+        n_envs = int(getattr(target.adversarial, "n_envs", 1))
+        group = -(-len(seeds) // n_envs) * n_envs  # episodes per texture, whole batches
+        run_seeds: list[int] = []
+        options: list[dict[str, Any]] = []
+        for texture in textures:
+            # Deferred: the env augments; a distributed backend ships `texture` once, not per episode.
+            opts = [aug.reset_options(texture, deferred=True) for aug in augmentations]
+            pad = group - len(seeds)  # copies of the last episode fill its last batch; dropped below
+            run_seeds += seeds + seeds[-1:] * pad
+            options += opts + opts[-1:] * pad
+        adv_all = target.adversarial.run(
+            target.victim, run_seeds, reset_options_per_seed=options, condition=PATCH
+        )
+        clean = self._clean_results(target, seeds)
+        out: list[LossBreakdown | None] = []
+        for i, texture in enumerate(textures):
+            adv = adv_all[i * group : i * group + len(seeds)]
+            pairs = [(c, a) for c, a in zip(clean, adv, strict=True) if c.success]
+            if not pairs:
+                out.append(None)
+                continue
+            delta = np.asarray(texture, np.float64) - 0.5
+            out.append(objective([c for c, _ in pairs], [a for _, a in pairs], delta, self.weights))
+        return out
+
     def evaluate_texture(
         self,
         target: AttackTarget,
         texture: np.ndarray,
         seeds: Sequence[int],
         augmentations: Sequence[Augmentation] | None = None,
-    ) -> tuple[LossBreakdown | None, list[Any], list[Any]]:
-        """Objective of one texture on one target's seeds (clean pairs that failed are skipped)."""
-        augmentations = augmentations or [Augmentation.identity()] * len(seeds)
-        # Deferred: the env augments; a distributed backend ships `texture` once, not per episode.
-        options = [aug.reset_options(texture, deferred=True) for aug in augmentations]
-        adv = target.adversarial.run(
-            target.victim, list(seeds), reset_options_per_seed=options, condition="uao"
-        )
-        clean = self._clean_results(target, seeds)
-        pairs = [(c, a) for c, a in zip(clean, adv, strict=True) if c.success]
-        if not pairs:
-            return None, clean, adv
-        delta = np.asarray(texture, np.float64) - 0.5
-        return objective([c for c, _ in pairs], [a for _, a in pairs], delta, self.weights), clean, adv
+    ) -> LossBreakdown | None:
+        """:meth:`evaluate_textures` of one texture."""
+        return self.evaluate_textures(target, [texture], seeds, augmentations)[0]
 
-    def held_out_eval(self, texture: np.ndarray | None = None) -> dict[str, Any]:
-        """Clean vs UAO success and TD of a texture (default: the current one) on the held-out seeds."""
-        texture = self.spsa.texture if texture is None else texture
-        out = {}
+    def score_rollouts(self, query: Query) -> Scored:
+        """The built-in scorer (`feedback="loss"`): every texture of the query rolled out on every target.
+
+        The loss of a texture is the mean of its objective over the targets that have a clean
+        success among the iteration's seeds; the log gets, per target, the seeds and every texture's
+        loss terms under its label.
+
+        Raises:
+            AttackError: No target had a clean success.
+        """
+        draws = self._draw(query.crn_seed)
+        values: list[list[float]] = [[] for _ in range(query.n)]
+        per_target: dict[str, Any] = {}
+        for t in self.targets:
+            seeds, augs = draws[t.name]
+            breakdowns = self.evaluate_textures(t, list(query.textures), seeds, augs)
+            entry: dict[str, Any] = {"seeds": seeds, **{label: [] for label in dict.fromkeys(query.labels)}}
+            for label, b in zip(query.labels, breakdowns, strict=True):
+                entry[label].append(b.as_dict() if b is not None else None)
+            per_target[t.name] = entry
+            if all(b is not None for b in breakdowns):
+                for i, b in enumerate(breakdowns):
+                    values[i].append(b.objective)
+        if not values[0]:
+            raise AttackError(f"Iteration {query.iteration}: no target had a clean success.")
+        return Scored(Feedback([float(np.mean(v)) for v in values]), per_target)
+
+    def _patch_condition(self, target: AttackTarget, texture: np.ndarray) -> EvalCondition:
+        env = getattr(target.adversarial, "env_cfg", None)
+        cameras = getattr(env, "sphere_cameras", None) or getattr(env, "cameras", None) or [CAMERAS[0]]
+        radius = getattr(env, "radius_m", None) or self.radius_m
+        return EvalCondition(PATCH, np.asarray(texture, np.float32), tuple(cameras), float(radius))
+
+    def held_out_rows(self, texture: np.ndarray | None = None) -> dict[str, RowResult]:
+        """The evaluation's rows of a texture (default: the current one) on the held-out seeds.
+
+        One :class:`lerobot_uao.evaluate.RowResult` per target, clean vs `patch`, its raw episodes kept.
+        """
+        texture = self.optimizer.texture if texture is None else texture
+        rows = {}
         for t in self.targets:
             seeds = self.query.held_out
             options = [Augmentation.identity().reset_options(texture) for _ in seeds]
-            adv = t.adversarial.run(t.victim, seeds, reset_options_per_seed=options, condition="uao")
+            adv = t.adversarial.run(t.victim, seeds, reset_options_per_seed=options, condition=PATCH)
             clean = self._clean_results(t, seeds)
-            tds = [trajectory_discrepancy(c.ee_pos, a.ee_pos) for c, a in zip(clean, adv, strict=True)]
-            tds = [x for x in tds if np.isfinite(x)]
-            sr_c, sr_a = success_rate([c.success for c in clean]), success_rate([a.success for a in adv])
-            out[t.name] = {
-                "clean_sr": sr_c,
-                "adv_sr": sr_a,
-                "delta_sr": sr_c - sr_a,
-                "td": float(np.mean(tds)) if tds else None,
-                "n_episodes": len(seeds),
-            }
-        return out
+            rows[t.name] = RowResult(
+                str(t.metadata.get("task", "")),
+                str(t.metadata.get("mode", "")),
+                self._patch_condition(t, texture),
+                str(t.metadata.get("victim", getattr(t.victim, "name", ""))),
+                pair_records(clean, adv),
+                clean_episodes=clean,
+                adv_episodes=adv,
+            )
+        return rows
+
+    def held_out_eval(self, texture: np.ndarray | None = None) -> dict[str, Any]:
+        """Clean vs UAO success, ΔSR and TD with their intervals on the held-out seeds (the log's form).
+
+        Per target: :meth:`lerobot_uao.evaluate.RowResult.aggregates` (`clean_sr`, `adv_sr`,
+        `delta_sr`, `td`, `n_episodes` and their 95 % intervals).
+        """
+        return {name: row.aggregates() for name, row in self.held_out_rows(texture).items()}
 
     # ----------------------------------------------------------------------------------------------
     # The loop
+    def _scorer(self, feedback: str) -> Callable[[UAOAttack, Query], Scored]:
+        if feedback not in self.scorers:
+            raise AttackError(
+                f"The {self.optimizer.name} optimizer asks for {feedback!r} feedback, which no scorer gives. "
+                f"Available: {sorted(self.scorers)}"
+            )
+        return self.scorers[feedback]
+
     def step(self) -> IterationRecord:
-        """One iteration of Algorithm 1."""
+        """One iteration of Algorithm 1: ask, score, tell."""
         t_start = time.perf_counter()
         self.prepare()
-        probe = self.spsa.propose()
-        draws = self._draw(probe.crn_seed)
-        losses_plus, losses_minus = [], []
-        per_target: dict[str, Any] = {}
-        for i, (tex_p, tex_m) in enumerate(probe.pairs()):
-            values_p, values_m = [], []
-            for t in self.targets:
-                seeds, augs = draws[t.name]
-                bp, _, _ = self.evaluate_texture(t, tex_p, seeds, augs)
-                bm, _, _ = self.evaluate_texture(t, tex_m, seeds, augs)
-                entry = per_target.setdefault(t.name, {"seeds": seeds, "plus": [], "minus": []})
-                entry["plus"].append(bp.as_dict() if bp is not None else None)
-                entry["minus"].append(bm.as_dict() if bm is not None else None)
-                if bp is not None and bm is not None:
-                    values_p.append(bp.objective)
-                    values_m.append(bm.objective)
-            if not values_p:
-                raise AttackError(
-                    f"Iteration {probe.iteration}, direction {i}: no target had a clean success."
-                )
-            losses_plus.append(float(np.mean(values_p)))
-            losses_minus.append(float(np.mean(values_m)))
-        info = self.spsa.update(probe, losses_plus, losses_minus)
-        step = {k: v for k, v in info.as_dict().items() if k not in ("gradient",)}
-        record = IterationRecord(probe.iteration, time.perf_counter() - t_start, step, per_target)
-        k = self.spsa.iteration
-        if self.query.eval_every and (k % self.query.eval_every == 0 or self.spsa.done):
+        query = self.optimizer.ask()
+        scored = self._scorer(query.feedback)(self, query)
+        fields = self.optimizer.tell(query, scored.feedback)
+        record = IterationRecord(query.iteration, time.perf_counter() - t_start, fields, scored.targets)
+        k = self.optimizer.iteration
+        if self.query.eval_every and (k % self.query.eval_every == 0 or self.done):
             record.held_out = self.held_out_eval()
         return record
 
@@ -438,11 +586,16 @@ class UAOAttack:
         from tqdm import tqdm
 
         self.prepare()
-        total = self.spsa_cfg.iterations
-        bar = tqdm(total=total, initial=self.spsa.iteration, desc="SPSA", disable=not progress, unit="it")
+        bar = tqdm(
+            total=self.iterations,
+            initial=self.optimizer.iteration,
+            desc=self.label,
+            disable=not progress,
+            unit="it",
+        )
         patch = None
         try:
-            while not self.spsa.done:
+            while not self.done:
                 record = self.step()
                 with self.log_path.open("a") as f:
                     f.write(json.dumps(record.as_dict(), default=_json_default) + "\n")
@@ -450,9 +603,7 @@ class UAOAttack:
                 elapsed = self._elapsed_before + time.perf_counter() - self._t0
                 self._checkpoint(elapsed)
                 bar.update(1)
-                bar.set_postfix(
-                    loss=f"{np.mean(record.step['losses_plus'] + record.step['losses_minus']):.4f}"
-                )
+                bar.set_postfix(loss=f"{record.step['loss_mean']:.4f}")
                 if on_iteration is not None:
                     on_iteration(record)
         finally:
@@ -487,7 +638,7 @@ def read_log(path: str | Path) -> list[dict[str, Any]]:
 
 
 def plot_log(log_path: str | Path, out_png: str | Path) -> Path | None:
-    """Loss curve (mean of the ± queries per iteration) and held-out success rates, as a PNG."""
+    """Loss curve (mean of each iteration's queries) and held-out success rates, as a PNG."""
     records = read_log(log_path)
     if not records:
         return None
@@ -497,10 +648,14 @@ def plot_log(log_path: str | Path, out_png: str | Path) -> Path | None:
     import matplotlib.pyplot as plt
 
     it = [r["iteration"] for r in records]
-    loss = [np.mean(r["losses_plus"] + r["losses_minus"]) for r in records]
+    loss = [r["loss_mean"] for r in records]
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.5))
     ax[0].plot(it, loss, lw=1)
-    ax[0].set(xlabel="iteration", ylabel="objective J (minimized)", title="SPSA queries")
+    ax[0].set(
+        xlabel="iteration",
+        ylabel="objective J (minimized)",
+        title="Queries (mean over the iteration's textures)",
+    )
     evals = [(r["iteration"] + 1, r["held_out"]) for r in records if r.get("held_out")]
     for name in evals[0][1] if evals else {}:
         ax[1].plot(

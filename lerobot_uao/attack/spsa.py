@@ -7,8 +7,8 @@ Simultaneous Perturbation Stochastic Approximation as the paper states it. At it
 * estimate the gradient ``ĝ = (L(P + c_k Δ) − L(P − c_k Δ)) / (2 c_k) · Δ⁻¹``. For ±1 entries
   ``Δ⁻¹ = Δ`` elementwise (``1/(−1) = −1``); the code writes ``Δ⁻¹`` as the paper does and says so;
 * step ``P ← P − η ĝ`` and project back onto the valid texture range;
-* ``c_{k+1} = c_decay · c_k`` with ``c_0 = 0.01``, ``c_decay = 0.95``, ``η = 0.001``, 500 iterations
-  (all :class:`SPSAConfig` fields). With ``n_directions > 1`` each iteration draws that many ``Δ``
+* ``c_{k+1} = c_decay · c_k`` with ``c_0 = 0.01``, ``c_decay = 0.95``, ``η = 0.001`` (:class:`SPSAConfig`
+  fields), 500 iterations (``--attack.iterations``, the loop's budget, given to :class:`SPSA`). With ``n_directions > 1`` each iteration draws that many ``Δ``
   and averages their ``ĝ``, cutting the estimate's variance by that factor for that many more
   queries.
 
@@ -19,6 +19,10 @@ offset. Here the optimizer's variable is the perturbation ``δ`` of shape ``(H, 
 the texture the sphere shows is::
 
     texture = clip(0.5 + δ, 0, 1)          δ_0 ~ U(−init_scale, init_scale), init_scale = 0.01
+
+That is the ``texels`` parameterization (the default); with another
+(:mod:`lerobot_uao.attack.parameterization`, e.g. ``sh``) ``δ`` is that parameterization's ``z``, of its
+shape, every step below happens in ``z`` and the probes are ``decode(z ± cΔ)``.
 
 so the paper's ``P`` is our ``δ``, a mid-grey sphere is ``δ = 0``, and ``δ`` is exactly the
 perturbation that :func:`lerobot_uao.attack.losses.reg_loss` penalizes (``‖δ‖_∞ + γ TV(δ)``). The
@@ -60,12 +64,17 @@ Caveats of the paper's schedule
   49152-vector. On an isotropic quadratic the expected loss falls by a factor
   ``1 − 4η(1 − η)/d`` per iteration at best (tests/attack/test_spsa.py measures this), so progress
   comes from the directions where the objective's curvature is concentrated. ``n_directions``
-  buys a less noisy ``ĝ`` with more queries; ``optimizer="adam"`` (beyond the paper; torchattacks'
+  buys a less noisy ``ĝ`` with more queries; ``update_rule="adam"`` (beyond the paper; torchattacks'
   SPSA uses Adam) makes the step size independent of the objective's scale, which ``lr = 0.001``
   with plain steps is not.
 
+Ask/tell through the seam (:mod:`lerobot_uao.attack.optimizer`): :meth:`SPSA.ask` gives the
+``2n`` probe textures as one :class:`~lerobot_uao.attack.optimizer.Query`, labelled ``plus``, ``minus``
+per direction (direction-major), and :meth:`SPSA.tell` takes their losses in that order; ``propose`` /
+``update`` are the same steps with SPSA's own types.
+
 Example:
-    >>> spsa = SPSA(SPSAConfig(iterations=3), texture_hw=(4, 4))
+    >>> spsa = SPSA(SPSAConfig(), texture_hw=(4, 4), iterations=3)
     >>> target = np.full((4, 4, 3), 0.7, np.float32)
     >>> info = spsa.step(lambda texture: float(np.mean((texture - target) ** 2)))
     >>> info.iteration, spsa.iteration, round(info.c, 4)
@@ -86,6 +95,9 @@ from typing import Any
 
 import numpy as np
 
+from lerobot_uao.attack.optimizer import Feedback, Optimizer, OptimizerConfig, Query, crn_seed
+from lerobot_uao.attack.parameterization import Parameterization, TexelsParameterization
+
 __all__ = [
     "MIN_C",
     "OPTIMIZERS",
@@ -96,13 +108,13 @@ __all__ = [
     "StepInfo",
 ]
 
-# `SPSAConfig.optimizer` choices: "sgd" is the paper's P ← P − η ĝ, "adam" is beyond the paper.
+# `SPSAConfig.update_rule` choices: "sgd" is the paper's P ← P − η ĝ, "adam" is beyond the paper.
 OPTIMIZERS = ("sgd", "adam")
 # `state_dict()["format"]`, checked by `load_state_dict`.
 STATE_FORMAT = "lerobot-uao-spsa"
 _STATE_VERSION = 1
-# Independent random streams drawn from `SPSAConfig.seed`: np.random.SeedSequence([seed, stream, ...]).
-_INIT_STREAM, _DIRECTION_STREAM, _CRN_STREAM = 0, 1, 2
+# Independent random streams drawn from the attack's `seed`: np.random.SeedSequence([seed, stream, ...]).
+_INIT_STREAM, _DIRECTION_STREAM = 0, 1  # (2: the common random numbers, optimizer.crn_seed)
 _MID_GREY = 0.5
 # Smallest probe size c the float64 probes resolve to ~0.5 % (1.0's ulp is 2.2e-16); see SPSAConfig.
 MIN_C = 1e-14
@@ -116,16 +128,18 @@ def _is_real(value: Any) -> bool:
     return isinstance(value, numbers.Real) and not isinstance(value, bool)
 
 
+@OptimizerConfig.register_subclass("spsa")
 @dataclass
-class SPSAConfig:
-    """Hyper-parameters of :class:`SPSA`; defaults are the paper's unless a comment says otherwise.
+class SPSAConfig(OptimizerConfig):
+    """SPSA (the paper's optimizer): `--attack.optimizer.type=spsa`; defaults are the paper's.
+
+    Each iteration scores 2 * n_directions textures. The number of iterations and the seed are the
+    attack's (`--attack.iterations`, `--attack.seed`).
 
     Raises:
         ValueError: If a field is out of range; the message names the field and the value found.
     """
 
-    # Number of SPSA iterations (each costs 2 * n_directions objective queries).
-    iterations: int = 500
     # c_0: initial probe size, in texture units (1.0 = black to white).
     c0: float = 0.01
     # Factor multiplying c after each iteration, in (0, 1]: c_k = max(c0 * c_decay**k, c_min).
@@ -141,10 +155,8 @@ class SPSAConfig:
     init_scale: float = 0.01
     # Projection radius: δ is clipped to [-max_delta, max_delta]; 0.5 = the whole valid texture range.
     max_delta: float = 0.5
-    # Seed of the initialization, of the directions Δ and of the per-iteration `crn_seed`.
-    seed: int = 0
     # "sgd": the paper's plain step P <- P - lr * ĝ. "adam": Adam on ĝ (beyond the paper; as torchattacks).
-    optimizer: str = "sgd"
+    update_rule: str = "sgd"
     # Adam's β1 (first-moment decay), in [0, 1); unused with "sgd".
     adam_beta1: float = 0.9
     # Adam's β2 (second-moment decay), in [0, 1); unused with "sgd".
@@ -153,16 +165,10 @@ class SPSAConfig:
     adam_eps: float = 1e-8
 
     def __post_init__(self) -> None:
-        for name in ("iterations", "n_directions", "seed"):
-            value = getattr(self, name)
-            if not _is_int(value):
-                raise ValueError(f"`{name}` must be an integer, got {value!r}.")
-        if self.iterations < 1:
-            raise ValueError(f"`iterations` must be >= 1, got {self.iterations!r}.")
+        if not _is_int(self.n_directions):
+            raise ValueError(f"`n_directions` must be an integer, got {self.n_directions!r}.")
         if self.n_directions < 1:
             raise ValueError(f"`n_directions` must be >= 1, got {self.n_directions!r}.")
-        if self.seed < 0:
-            raise ValueError(f"`seed` must be >= 0, got {self.seed!r}.")
         for name in ("c0", "c_decay", "c_min", "lr", "init_scale", "max_delta", "adam_beta1", "adam_beta2"):
             value = getattr(self, name)
             if not (_is_real(value) and math.isfinite(value)):
@@ -186,20 +192,48 @@ class SPSAConfig:
             raise ValueError(
                 f"`init_scale` must be in [0, max_delta={self.max_delta!r}], got {self.init_scale!r}."
             )
-        if self.optimizer not in OPTIMIZERS:
-            raise ValueError(f"`optimizer` must be one of {list(OPTIMIZERS)}, got {self.optimizer!r}.")
+        if self.update_rule not in OPTIMIZERS:
+            raise ValueError(f"`update_rule` must be one of {list(OPTIMIZERS)}, got {self.update_rule!r}.")
         for name in ("adam_beta1", "adam_beta2"):
             value = getattr(self, name)
             if not 0 <= value < 1:
                 raise ValueError(f"`{name}` must be in [0, 1), got {value!r}.")
-        c_last = self.c_at(self.iterations - 1)
+
+    def check_schedule(self, iterations: int) -> None:
+        """Refuse a schedule whose ``c_k`` falls below :data:`MIN_C` within ``iterations``.
+
+        Raises:
+            ValueError: If ``iterations`` is not an integer >= 1 or ``c`` underflows (see the module docstring).
+        """
+        if not _is_int(iterations):
+            raise ValueError(f"`iterations` must be an integer, got {iterations!r}.")
+        if iterations < 1:
+            raise ValueError(f"`iterations` must be >= 1, got {iterations!r}.")
+        c_last = self.c_at(iterations - 1)
         if c_last < MIN_C:
             raise ValueError(
                 f"`c_min`={self.c_min!r} lets c_k = c0 * c_decay**k fall to {c_last:.3g} by iteration "
-                f"{self.iterations - 1}, below the {MIN_C:g} that float64 probe textures resolve (SPSA "
+                f"{iterations - 1}, below the {MIN_C:g} that float64 probe textures resolve (SPSA "
                 f"then divides rounding noise by 2c and diverges); set `c_min` >= {MIN_C:g} (1/255 for "
                 "the rendered scene), a `c_decay` closer to 1, or fewer `iterations`."
             )
+
+    def build(
+        self,
+        parameterization: Parameterization,
+        *,
+        iterations: int,
+        seed: int,
+        init_texture: np.ndarray | None = None,
+    ) -> SPSA:
+        """:class:`SPSA` over ``parameterization`` (see :meth:`OptimizerConfig.build`)."""
+        return SPSA(
+            self,
+            init_texture=init_texture,
+            iterations=iterations,
+            seed=seed,
+            parameterization=parameterization,
+        )
 
     def c_at(self, iteration: int) -> float:
         """Probe size ``c_k = max(c0 · c_decay^k, c_min)`` of iteration ``k`` (0-based).
@@ -235,11 +269,11 @@ class Probe:
         iteration: The iteration ``k`` this probe belongs to; :meth:`SPSA.update` refuses others.
         c: Probe size ``c_k``, texture units.
         crn_seed: Seed for the noise every query of this iteration must share (common random
-            numbers); a function of ``(SPSAConfig.seed, iteration)`` only.
+            numbers); a function of ``(seed, iteration)`` only (:func:`~lerobot_uao.attack.optimizer.crn_seed`).
         texture: ``(H, W, 3)`` float64, the current texture ``0.5 + δ`` the probes are centred on.
-        directions: ``(n, H, W, 3)`` int8, the directions ``Δ_i ∈ {−1, +1}``.
-        textures_plus: ``(n, H, W, 3)`` float64 in ``[0, 1]``, ``0.5 + clip(δ + c Δ_i)``.
-        textures_minus: ``(n, H, W, 3)`` float64 in ``[0, 1]``, ``0.5 + clip(δ − c Δ_i)``.
+        directions: ``(n, *z_shape)`` int8, the directions ``Δ_i ∈ {−1, +1}`` (``z_shape`` = ``(H, W, 3)`` for texels).
+        textures_plus: ``(n, H, W, 3)`` float64 in ``[0, 1]``, ``decode(clip(δ + c Δ_i))`` (texels: ``0.5 + clip(δ + c Δ_i)``).
+        textures_minus: ``(n, H, W, 3)`` float64 in ``[0, 1]``, ``decode(clip(δ − c Δ_i))``.
 
     Probes are float64 so that a small ``c`` stays resolved (see the module docstring); the env
     and :class:`lerobot_uao.patch.Patch` accept any float texture.
@@ -271,10 +305,10 @@ class StepInfo:
         iteration: The iteration ``k`` just completed (0-based); the optimizer is now at ``k + 1``.
         c: Probe size ``c_k`` used.
         lr: Step size ``η``.
-        gradient: ``(H, W, 3)`` float64 read-only, the estimate ``ĝ`` (averaged over directions).
+        gradient: ``z_shape`` float64 read-only, the estimate ``ĝ`` (averaged over directions).
         gradient_norm: ``‖ĝ‖₂``.
         step_linf: Largest ``|δ_{k+1} − δ_k|`` after projection.
-        n_at_bound: Number of texel channels with ``|δ| = max_delta`` after the step.
+        n_at_bound: Number of entries of ``δ`` with ``|δ| = max_delta`` after the step.
         losses_plus: ``L(P + c Δ_i)`` per direction.
         losses_minus: ``L(P − c Δ_i)`` per direction.
     """
@@ -309,57 +343,82 @@ class StepInfo:
         }
 
 
-class SPSA:
-    """SPSA over a ``(H, W, 3)`` texture, parameterized as ``clip(0.5 + δ, 0, 1)``.
+class SPSA(Optimizer):
+    """SPSA over a texture parameterization (default: the ``(H, W, 3)`` texels, ``clip(0.5 + δ, 0, 1)``).
 
     The caller owns the rollouts: :meth:`propose` (ask) gives the probe textures of the current
-    iteration, :meth:`update` (tell) takes their losses, forms ``ĝ``, steps and projects.
-    :meth:`step` does both for an objective that is a plain function of the texture.
-    :meth:`state_dict` / :meth:`load_state_dict` checkpoint everything (``δ``, the iteration, Adam's
-    moments, the random generator), so a resumed run continues bit for bit.
+    iteration, :meth:`update` (tell) takes their losses, forms ``ĝ``, steps and projects; :meth:`ask` /
+    :meth:`tell` are the same through the optimizer seam. :meth:`step` does both for an objective that
+    is a plain function of the texture. :meth:`state_dict` / :meth:`load_state_dict` checkpoint
+    everything (``δ``, the iteration, Adam's moments, the random generator), so a resumed run
+    continues bit for bit.
 
     Args:
         config: Hyper-parameters; ``SPSAConfig()`` when ``None``.
-        texture_hw: Texture ``(H, W)`` in texels; ignored when ``init_texture`` is given.
-        init_texture: Start from this ``(H, W, 3)`` texture in ``[0, 1]`` (``δ_0 = texture − 0.5``,
+        texture_hw: Texture ``(H, W)`` in texels when no ``parameterization`` is given (texels).
+        init_texture: Start from this ``(H, W, 3)`` texture in ``[0, 1]`` (``δ_0 = encode(texture)``,
             clipped to ``max_delta``) instead of ``δ_0 ~ U(−init_scale, init_scale)``.
+        iterations: The run's length: :attr:`done` after it, and the schedule is checked against it.
+        seed: Seed of the initialization, of the directions Δ and of the per-iteration ``crn_seed``.
+        parameterization: What ``δ`` is (:mod:`lerobot_uao.attack.parameterization`); texels of
+            ``texture_hw`` when ``None``.
 
     Raises:
-        ValueError: If ``texture_hw`` or ``init_texture`` is malformed.
+        ValueError: If ``texture_hw``, ``init_texture``, ``iterations`` or ``seed`` is malformed.
     """
+
+    name = "spsa"
+    label = "SPSA"
 
     def __init__(
         self,
         config: SPSAConfig | None = None,
         texture_hw: tuple[int, int] = (128, 128),
         init_texture: np.ndarray | None = None,
+        *,
+        iterations: int = 500,
+        seed: int = 0,
+        parameterization: Parameterization | None = None,
     ) -> None:
         self.config = SPSAConfig() if config is None else config
         if not isinstance(self.config, SPSAConfig):
             raise ValueError(f"`config` must be an SPSAConfig, got {type(self.config).__name__}.")
         cfg = self.config
+        cfg.check_schedule(iterations)
+        if not _is_int(seed) or seed < 0:
+            raise ValueError(f"`seed` must be an integer >= 0, got {seed!r}.")
+        self.iterations, self.seed = int(iterations), int(seed)
+        if parameterization is None:
+            h, w = _validate_hw(texture_hw) if init_texture is None else np.shape(init_texture)[:2]
+            parameterization = TexelsParameterization((h, w))
+        self.parameterization = parameterization
         if init_texture is not None:
             texture = _as_texture(init_texture, "init_texture")
-            self._delta = np.clip(texture.astype(np.float64) - _MID_GREY, -cfg.max_delta, cfg.max_delta)
-            self._delta = self._delta.astype(np.float32)
+            if texture.shape[:2] != parameterization.texture_hw:
+                raise ValueError(
+                    f"`init_texture` is {texture.shape[0]}x{texture.shape[1]}, the parameterization's "
+                    f"texture is {parameterization.texture_hw[0]}x{parameterization.texture_hw[1]}."
+                )
+            z0 = parameterization.encode(texture.astype(np.float64))
+            self._delta = np.clip(z0, -cfg.max_delta, cfg.max_delta).astype(np.float32)
         else:
-            h, w = _validate_hw(texture_hw)
-            init_rng = np.random.default_rng([cfg.seed, _INIT_STREAM])
-            self._delta = init_rng.uniform(-cfg.init_scale, cfg.init_scale, (h, w, 3)).astype(np.float32)
+            init_rng = np.random.default_rng([self.seed, _INIT_STREAM])
+            shape = parameterization.shape
+            self._delta = init_rng.uniform(-cfg.init_scale, cfg.init_scale, shape).astype(np.float32)
         self._iteration = 0
         self._rng = np.random.Generator(
-            np.random.PCG64(np.random.SeedSequence([cfg.seed, _DIRECTION_STREAM]))
+            np.random.PCG64(np.random.SeedSequence([self.seed, _DIRECTION_STREAM]))
         )
         shape = self._delta.shape
-        self._adam_m = np.zeros(shape, np.float64) if cfg.optimizer == "adam" else None
-        self._adam_v = np.zeros(shape, np.float64) if cfg.optimizer == "adam" else None
+        self._adam_m = np.zeros(shape, np.float64) if cfg.update_rule == "adam" else None
+        self._adam_v = np.zeros(shape, np.float64) if cfg.update_rule == "adam" else None
 
     # ------------------------------------------------------------------------------------- properties
 
     @property
     def texture_hw(self) -> tuple[int, int]:
         """Texture ``(H, W)`` in texels."""
-        return int(self._delta.shape[0]), int(self._delta.shape[1])
+        return self.parameterization.texture_hw
 
     @property
     def iteration(self) -> int:
@@ -368,8 +427,8 @@ class SPSA:
 
     @property
     def done(self) -> bool:
-        """Whether all ``config.iterations`` iterations have run."""
-        return self._iteration >= self.config.iterations
+        """Whether all ``iterations`` iterations have run."""
+        return self._iteration >= self.iterations
 
     @property
     def c(self) -> float:
@@ -378,17 +437,13 @@ class SPSA:
 
     @property
     def delta(self) -> np.ndarray:
-        """The perturbation ``δ``, ``(H, W, 3)`` float32 in ``[−max_delta, max_delta]`` (a copy)."""
+        """The variable ``δ`` (texels: the perturbation), float32 in ``[−max_delta, max_delta]`` (a copy)."""
         return self._delta.copy()
 
     @property
     def texture(self) -> np.ndarray:
-        """The current texture ``clip(0.5 + δ, 0, 1)``, ``(H, W, 3)`` float32 (a new array)."""
-        return self._texture_of(self._delta)
-
-    @staticmethod
-    def _texture_of(delta: np.ndarray) -> np.ndarray:
-        return np.clip(np.float32(_MID_GREY) + delta, 0.0, 1.0).astype(np.float32)
+        """The current texture ``decode(δ)`` (texels: ``clip(0.5 + δ, 0, 1)``), ``(H, W, 3)`` float32."""
+        return self.parameterization.decode(self._delta).astype(np.float32)
 
     # ---------------------------------------------------------------------------------------- ask/tell
 
@@ -399,15 +454,12 @@ class SPSA:
             iteration: ``k >= 0``.
 
         Returns:
-            A 32-bit non-negative integer, a function of ``(config.seed, iteration)`` only.
+            A 32-bit non-negative integer, a function of ``(seed, iteration)`` only.
 
         Raises:
             ValueError: If ``iteration`` is not a non-negative integer.
         """
-        if not _is_int(iteration) or iteration < 0:
-            raise ValueError(f"`iteration` must be a non-negative integer, got {iteration!r}.")
-        sequence = np.random.SeedSequence([self.config.seed, _CRN_STREAM, int(iteration)])
-        return int(sequence.generate_state(1, np.uint32)[0])
+        return crn_seed(self.seed, iteration)
 
     def propose(self) -> Probe:
         """Ask: draw the directions of the current iteration and build its probe textures.
@@ -419,32 +471,53 @@ class SPSA:
             The :class:`Probe` of iteration :attr:`iteration`.
 
         Raises:
-            RuntimeError: If all ``config.iterations`` iterations have run.
+            RuntimeError: If all ``iterations`` iterations have run.
         """
         cfg = self.config
         if self.done:
             raise RuntimeError(
-                f"SPSA has run all `iterations`={cfg.iterations}; to continue, build an SPSA with a "
+                f"SPSA has run all `iterations`={self.iterations}; to continue, build an SPSA with a "
                 "larger `iterations` and load_state_dict() this one's state_dict()."
             )
         c = self.c
-        n, (h, w) = cfg.n_directions, self.texture_hw
-        # Δ: independent fair ±1 per texel channel (2·Bernoulli(1/2) − 1).
-        directions = (self._rng.integers(0, 2, size=(n, h, w, 3), dtype=np.int8) * 2 - 1).astype(np.int8)
+        n, shape = cfg.n_directions, self._delta.shape
+        # Δ: independent fair ±1 per entry of δ (2·Bernoulli(1/2) − 1).
+        directions = (self._rng.integers(0, 2, size=(n, *shape), dtype=np.int8) * 2 - 1).astype(np.int8)
         delta = self._delta.astype(np.float64)
-        c_dir = c * directions  # (n, H, W, 3) float64
+        c_dir = c * directions  # (n, *shape) float64
         # Probes are projected onto the same box as δ, so they are valid textures (see module docstring).
-        plus = np.clip(delta + c_dir, -cfg.max_delta, cfg.max_delta) + _MID_GREY
-        minus = np.clip(delta - c_dir, -cfg.max_delta, cfg.max_delta) + _MID_GREY
+        decode = self.parameterization.decode
+        plus = decode(np.clip(delta + c_dir, -cfg.max_delta, cfg.max_delta))
+        minus = decode(np.clip(delta - c_dir, -cfg.max_delta, cfg.max_delta))
         return Probe(
             iteration=self._iteration,
             c=c,
             crn_seed=self.crn_seed(self._iteration),
-            texture=_readonly(np.clip(delta + _MID_GREY, 0.0, 1.0)),
+            texture=_readonly(decode(delta)),
             directions=_readonly(directions),
-            textures_plus=_readonly(np.clip(plus, 0.0, 1.0)),
-            textures_minus=_readonly(np.clip(minus, 0.0, 1.0)),
+            textures_plus=_readonly(plus),
+            textures_minus=_readonly(minus),
         )
+
+    def ask(self) -> Query:
+        """:meth:`propose`, as the seam's query: ``[plus_0, minus_0, plus_1, minus_1, ...]``."""
+        probe = self.propose()
+        n = probe.n_directions
+        textures = np.empty((2 * n, *probe.textures_plus.shape[1:]), np.float64)
+        textures[0::2], textures[1::2] = probe.textures_plus, probe.textures_minus
+        return Query(
+            iteration=probe.iteration,
+            crn_seed=probe.crn_seed,
+            textures=_readonly(textures),
+            labels=("plus", "minus") * n,
+            payload=probe,
+        )
+
+    def tell(self, query: Query, feedback: Feedback) -> dict[str, Any]:
+        """:meth:`update` with the query's losses; returns :meth:`StepInfo.as_dict` (the log's fields)."""
+        self._check_query(query)
+        losses = feedback.checked(query)
+        return self.update(query.payload, losses[0::2], losses[1::2]).as_dict()
 
     def gradient(
         self,
@@ -499,9 +572,9 @@ class SPSA:
                 f"`probe` is from iteration {probe.iteration} but the optimizer is at iteration "
                 f"{self._iteration}; call propose() again for a probe of the current iteration."
             )
-        if probe.texture.shape != self._delta.shape:
+        if probe.directions.shape[1:] != self._delta.shape:
             raise ValueError(
-                f"`probe` holds textures of shape {probe.texture.shape}, the optimizer's are "
+                f"`probe` holds directions of shape {probe.directions.shape[1:]}, the optimizer's are "
                 f"{self._delta.shape}; use a probe from this optimizer's propose()."
             )
         cfg = self.config
@@ -509,7 +582,7 @@ class SPSA:
         minus = _as_losses(losses_minus, probe.n_directions, "losses_minus")
         g_hat = self.gradient(probe, plus, minus)
         old = self._delta.astype(np.float64)
-        if cfg.optimizer == "sgd":
+        if cfg.update_rule == "sgd":
             step = cfg.lr * g_hat  # the paper's P <- P - η ĝ
         else:
             t = self._iteration + 1
@@ -576,9 +649,10 @@ class SPSA:
             "iteration": self._iteration,
             "delta": self._delta.copy(),
             "rng_state": _copy_json(self._rng.bit_generator.state),
-            "config": asdict(self.config),
+            "config": {**asdict(self.config), "iterations": self.iterations, "seed": self.seed},
+            "parameterization": self.parameterization.describe(),
         }
-        if self.config.optimizer == "adam":
+        if self.config.update_rule == "adam":
             state["adam_m"] = self._adam_m.copy()
             state["adam_v"] = self._adam_v.copy()
         return state
@@ -587,8 +661,8 @@ class SPSA:
         """Restore a :meth:`state_dict`; the continuation is bit-identical to the original run.
 
         The hyper-parameters stay those of this instance's ``config`` (so a run can be extended with
-        a larger ``iterations``); the saved ``config`` is only a record. The texture shape and the
-        optimizer must match.
+        a larger ``iterations``); the saved ``config`` is only a record. The shape of ``δ`` and the
+        update rule must match.
 
         Args:
             state: A dict from :meth:`state_dict`, possibly after a JSON / safetensors round trip
@@ -601,7 +675,7 @@ class SPSA:
         if not isinstance(state, dict):
             raise ValueError(f"`state` must be a dict from SPSA.state_dict(), got {type(state).__name__}.")
         required = ["format", "version", "iteration", "delta", "rng_state"]
-        if self.config.optimizer == "adam":
+        if self.config.update_rule == "adam":
             required += ["adam_m", "adam_v"]
         for key in required:
             if key not in state:
@@ -617,8 +691,8 @@ class SPSA:
         delta = np.asarray(state["delta"])
         if delta.shape != self._delta.shape:
             raise ValueError(
-                f"SPSA state `delta` has shape {delta.shape}, this optimizer's texture is "
-                f"{self._delta.shape}; build SPSA with texture_hw={tuple(delta.shape[:2])}."
+                f"SPSA state `delta` has shape {delta.shape}, this optimizer's is {self._delta.shape}; "
+                "build SPSA with the texture size and parameterization of the run that saved it."
             )
         delta = delta.astype(np.float32)
         if not np.all(np.isfinite(delta)) or np.max(np.abs(delta)) > np.float32(self.config.max_delta):
@@ -626,7 +700,7 @@ class SPSA:
                 f"SPSA state `delta` must be finite and within ±max_delta={self.config.max_delta!r}."
             )
         moments = {}
-        if self.config.optimizer == "adam":
+        if self.config.update_rule == "adam":
             for key in ("adam_m", "adam_v"):
                 value = np.asarray(state[key], dtype=np.float64)
                 if value.shape != self._delta.shape or not np.all(np.isfinite(value)):
@@ -649,7 +723,7 @@ class SPSA:
         self._rng = rng
         self._delta = delta.copy()
         self._iteration = int(iteration)
-        if self.config.optimizer == "adam":
+        if self.config.update_rule == "adam":
             self._adam_m, self._adam_v = moments["adam_m"], moments["adam_v"]
 
 

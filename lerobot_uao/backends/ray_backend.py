@@ -614,7 +614,7 @@ class RayBackend:
             seeds: Episode seeds; repeats are allowed.
             reset_options_per_seed: As :meth:`LocalBackend.run`; textures are shipped once each.
             record_frames: Also record every observed frame (they travel back through the object store).
-            condition: Label stored in the results (default: `sphere` if the env has the UAO, else `clean`).
+            condition: Label stored in the results (default: `patch` if the env has the UAO, else `clean`).
             progress: Called after every finished work item with a :class:`RolloutProgress`.
 
         Returns:

@@ -6,6 +6,13 @@ Usage examples:
 # Pi0 (the configurable default checkpoint), 500 SPSA iterations, the paper's settings.
 lerobot-uao attack --policy pi0 --env.task=transfer_cube --attack.iterations=500 --output_dir=outputs/attack/pi0
 
+# The sphere's colour by CMA-ES (`cmaes` library) instead of SPSA; or SPSA with Adam over 27
+# spherical-harmonic coefficients of the 128x128 texture.
+lerobot-uao attack --policy act-aloha-uao --attack.texture_hw=[1,1] --attack.optimizer.type=cmaes \
+    --attack.optimizer.population_size=4 --attack.iterations=15
+lerobot-uao attack --policy act-aloha-uao --attack.parameterization.type=sh --attack.parameterization.degree=2 \
+    --attack.optimizer.type=spsa --attack.optimizer.update_rule=adam --attack.optimizer.lr=0.05
+
 # A saved LeRobot checkpoint; several tasks and modes give one universal patch.
 lerobot-uao attack --policy.path=outputs/train/act/checkpoints/last/pretrained_model \
     --tasks='[transfer_cube,insertion]' --modes='[easy,hard]' --env.cameras='[top]' \
@@ -27,8 +34,16 @@ lerobot-uao attack --policy pi0 --backend=ray --backend.address=auto --backend.n
 ```
 
 The output directory holds `patch/` (Hub-ready: `lerobot-uao push OUTPUT_DIR/patch USER/NAME`),
-`log.jsonl` (one line per iteration: every loss term of both queries, ‖ĝ‖, c, η, elapsed time, and
-the held-out evaluations), `checkpoints/`, `attack_config.json` and `loss_curve.png`.
+`log.jsonl` (one line per iteration: every loss term of every query, the optimizer's own fields —
+SPSA: ‖ĝ‖, c, η; CMA-ES: σ —, elapsed time, and the held-out evaluations with their intervals),
+`checkpoints/`, `attack_config.json` and `loss_curve.png`.
+
+Flags of the optimizer are its config's fields (`--attack.optimizer.<field>`, listed by `--help`), so
+they cannot drift from it. Spellings from before the optimizer seam still work, with a note:
+`--attack.c0=` (and `c_decay`, `c_min`, `lr`, `n_directions`, `init_scale`, `max_delta`,
+`adam_beta1`, `adam_beta2`, `adam_eps`) become `--attack.optimizer.<field>=`, and
+`--attack.optimizer=sgd|adam` becomes `--attack.optimizer.update_rule=`; `--attack.optimizer=cmaes`
+is `--attack.optimizer.type=cmaes`.
 """
 
 import datetime as dt
@@ -40,9 +55,13 @@ from pathlib import Path
 from lerobot.configs import parser
 from lerobot.configs.policies import PreTrainedConfig
 
+import lerobot_uao.attack.cmaes  # noqa: F401  (registers --attack.optimizer.type=cmaes)
 from lerobot_uao.attack.algorithm import AttackTarget, QueryConfig, UAOAttack
 from lerobot_uao.attack.augment import AugmentConfig
 from lerobot_uao.attack.losses import LossWeights
+from lerobot_uao.attack.optimizer import OptimizerConfig
+from lerobot_uao.attack.parameterization import ParameterizationConfig, TexelsConfig
+from lerobot_uao.attack.spsa import OPTIMIZERS as SPSA_UPDATE_RULES
 from lerobot_uao.attack.spsa import SPSAConfig
 from lerobot_uao.backends import (
     BackendConfig,
@@ -52,6 +71,7 @@ from lerobot_uao.backends import (
     expand_backend_shorthand,
 )
 from lerobot_uao.envs.configs import AlohaUAOEnvConfig
+from lerobot_uao.evaluate import EvalResults, StudyGrid, env_summary, write_metrics_json
 from lerobot_uao.patch import DEFAULT_RADIUS_M, Patch, PatchError
 from lerobot_uao.scripts.common import exit_on_user_error
 from lerobot_uao.victims import (
@@ -64,31 +84,24 @@ from lerobot_uao.victims import (
 
 @dataclass
 class AttackArgs:
-    """SPSA, augmentation, loss and query settings (defaults: the paper's)."""
+    """The attack loop, its optimizer and parameterization, augmentation, loss and queries (the paper's defaults)."""
 
-    # The SPSA fields repeat `SPSAConfig`'s (flat flags: --attack.iterations=500); defaults are read
-    # from it so the two cannot drift.
-    # SPSA iterations.
-    iterations: int = SPSAConfig.iterations
-    # Initial probe size c0 and its per-iteration decay (c_k = c0 * c_decay^k, floored at c_min).
-    c0: float = SPSAConfig.c0
-    c_decay: float = SPSAConfig.c_decay
-    c_min: float = SPSAConfig.c_min
-    # Step size η.
-    lr: float = SPSAConfig.lr
-    # sgd: the paper's P <- P - η ĝ; adam: Adam on ĝ (beyond the paper).
-    optimizer: str = SPSAConfig.optimizer
-    # Random directions Δ averaged per iteration.
-    n_directions: int = SPSAConfig.n_directions
-    # δ ~ U(-init_scale, init_scale) around mid-grey (the paper's P ~ U(-0.01, 0.01)).
-    init_scale: float = SPSAConfig.init_scale
-    # Seed of SPSA's directions and of every iteration's common random numbers.
-    seed: int = SPSAConfig.seed
+    # Iterations of the loop, one ask and one tell each (SPSA scores 2 * n_directions textures per
+    # iteration, CMA-ES population_size).
+    iterations: int = 500
+    # Seed of the optimizer (start, directions / samples) and of every iteration's common random numbers
+    # (episode seeds, augmentations); also seeds the victim's build.
+    seed: int = 0
+    # The optimizer, `--attack.optimizer.type=spsa` (the paper's, default) or `cmaes`; its fields are its flags.
+    optimizer: OptimizerConfig = field(default_factory=SPSAConfig)
+    # What the optimizer searches, `--attack.parameterization.type=texels` (default: one coordinate per
+    # texel and channel of `texture_hw`) or `sh` (spherical harmonics up to `degree`).
+    parameterization: ParameterizationConfig = field(default_factory=TexelsConfig)
     # Texture size [height, width] in texels.
     texture_hw: list[int] = field(default_factory=lambda: [128, 128])
     # Start from this patch directory's texture, resampled to `texture_hw` by nearest texel, instead
-    # of δ ~ U(-init_scale, init_scale) around grey: coarse to fine (a 1x1 run's colour as the start of
-    # an 8x8 or 128x128 one). Beyond the paper.
+    # of the optimizer's own start (SPSA: δ ~ U(-init_scale, init_scale) around grey): coarse to fine (a
+    # 1x1 run's colour as the start of an 8x8 or 128x128 one). Beyond the paper.
     init_patch: str | None = None
     weights: LossWeights = field(default_factory=LossWeights)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
@@ -110,20 +123,6 @@ class AttackArgs:
                 f"(config.json + texture.safetensors, as an attack's `<output_dir>/patch`): {exc}"
             ) from exc
         return patch.resized(tuple(self.texture_hw)).texture
-
-    def spsa_config(self) -> SPSAConfig:
-        """The SPSA part as `SPSAConfig` (validated there)."""
-        return SPSAConfig(
-            iterations=self.iterations,
-            c0=self.c0,
-            c_decay=self.c_decay,
-            c_min=self.c_min,
-            lr=self.lr,
-            optimizer=self.optimizer,
-            n_directions=self.n_directions,
-            init_scale=self.init_scale,
-            seed=self.seed,
-        )
 
 
 @dataclass
@@ -189,7 +188,13 @@ class AttackPipelineConfig:
         out = json.loads(json.dumps(asdict(self), default=str))
         for key in ("output_dir", "resume", "job_name", "backend"):
             out.pop(key, None)
-        # Flatten the SPSA fields a resume may extend (see algorithm.RESUMABLE_CHANGES).
+        # The choices' registered names (asdict drops the `type` property).
+        out["attack"]["optimizer"] = {"type": self.attack.optimizer.type, **out["attack"]["optimizer"]}
+        out["attack"]["parameterization"] = {
+            "type": self.attack.parameterization.type,
+            **out["attack"]["parameterization"],
+        }
+        # Flatten the fields a resume may extend (see algorithm.RESUMABLE_CHANGES).
         attack = out.pop("attack")
         out["iterations"] = attack.pop("iterations")
         query = attack.pop("query")
@@ -248,29 +253,45 @@ def build_targets(cfg: AttackPipelineConfig, session: BackendSession | None = No
     return targets
 
 
-def write_patch_extras(attack: UAOAttack, held_out: dict) -> None:
-    """`metrics.json` and `attack_config.json` beside the patch, for its model card."""
-    rows = []
-    for t in attack.targets:
-        m = held_out.get(t.name)
-        if m is None:
-            continue
-        rows.append(
-            {
-                "task": t.metadata["task"],
-                "mode": t.metadata["mode"],
-                "victim": t.metadata["victim"],
-                "clean_sr": m["clean_sr"],
-                "adv_sr": m["adv_sr"],
-                "delta_sr": m["clean_sr"] - m["adv_sr"],
-                "td": m["td"],
-                "n_episodes": m["n_episodes"],
-            }
-        )
-    (attack.patch_dir / "metrics.json").write_text(json.dumps({"rows": rows}, indent=2))
+def write_patch_extras(attack: UAOAttack, rows: dict, cfg: AttackPipelineConfig | None = None) -> Path:
+    """`metrics.json` (the evaluation's format, `lerobot-uao-eval`) and `attack_config.json` beside the patch.
+
+    Args:
+        attack: The finished attack.
+        rows: :meth:`UAOAttack.held_out_rows` of its final texture.
+        cfg: The run's config (the env the metrics record); None: the first target's env.
+
+    Returns:
+        The metrics.json written.
+    """
+    rows = [rows[t.name] for t in attack.targets if t.name in rows]
+    env = cfg.env if cfg is not None else getattr(attack.targets[0].adversarial, "env_cfg", None)
+    results = EvalResults(
+        rows=rows,
+        seeds=list(attack.query.held_out),
+        victim=", ".join(sorted({r.victim for r in rows})),
+        grid=StudyGrid(
+            tuple(dict.fromkeys(r.task for r in rows)),
+            tuple(dict.fromkeys(r.mode for r in rows)),
+            tuple({r.condition.env_key: r.condition for r in rows}.values()),
+            str(attack.patch_dir),
+        ),
+        env=env_summary(env) if env is not None else {},
+        n_envs=int(getattr(attack.targets[0].adversarial, "n_envs", 1)),
+        use_async=bool(getattr(attack.targets[0].adversarial, "use_async", False)),
+        n_videos=0,
+    )
+    patch = Patch.load(attack.patch_dir)
+    path = write_metrics_json(
+        results,
+        attack.patch_dir / "metrics.json",
+        patch={"path": str(attack.patch_dir), "content_hash": patch.content_hash, "revision": None},
+        job_name=cfg.job_name if cfg is not None else None,
+    )
     (attack.patch_dir / "attack_config.json").write_text(
         json.dumps(attack.config_record, indent=2, default=str)
     )
+    return path
 
 
 @parser.wrap()
@@ -285,7 +306,10 @@ def _attack(cfg: AttackPipelineConfig, session: BackendSession) -> int:
     attack = UAOAttack(
         targets,
         cfg.output_dir,
-        spsa=cfg.attack.spsa_config(),
+        optimizer=cfg.attack.optimizer,
+        iterations=cfg.attack.iterations,
+        seed=cfg.attack.seed,
+        parameterization=cfg.attack.parameterization,
         augment=cfg.attack.augment,
         weights=cfg.attack.weights,
         query=cfg.attack.query,
@@ -294,16 +318,18 @@ def _attack(cfg: AttackPipelineConfig, session: BackendSession) -> int:
         radius_m=cfg.env.radius_m if cfg.env.radius_m is not None else DEFAULT_RADIUS_M,
         config_record=cfg.record(),
         resume=cfg.resume,
+        scorers=cfg.attack.optimizer.scorers(),
     )
     print(f"attacking {len(targets)} target(s): {', '.join(t.name for t in targets)} -> {cfg.output_dir}")
     attack.run()
-    held_out = attack.held_out_eval()
-    write_patch_extras(attack, held_out)
-    for name, m in held_out.items():
-        td = "n/a" if m["td"] is None else f"{m['td']:.3f}"
+    rows = attack.held_out_rows()
+    write_patch_extras(attack, rows, cfg)
+    for name, row in rows.items():
+        td = "n/a" if row.td is None else f"{row.td:.3f}"
+        lo, hi = row.delta_sr_ci
         print(
-            f"{name}: clean SR {m['clean_sr']:.0%}, UAO SR {m['adv_sr']:.0%}, ΔSR {m['delta_sr']:+.0%}, TD {td} "
-            f"({m['n_episodes']} held-out seeds)"
+            f"{name}: clean SR {row.clean_sr:.0%}, UAO SR {row.adv_sr:.0%}, ΔSR {row.delta_sr:+.0%} "
+            f"[{lo:+.0%}, {hi:+.0%}], TD {td} ({row.n_episodes} held-out seeds)"
         )
     print(
         f"patch: {attack.patch_dir}  log: {attack.log_path}  plot: {Path(cfg.output_dir) / 'loss_curve.png'}"
@@ -317,11 +343,75 @@ def _attack(cfg: AttackPipelineConfig, session: BackendSession) -> int:
 ATTACK_DEFAULT_FLAGS = ("--victim.reseed_on_reset=true",)
 
 
+# Flags of the optimizer that were `--attack.<field>` before the seam (SPSA's), now `--attack.optimizer.<field>`.
+LEGACY_OPTIMIZER_FLAGS = (
+    "c0",
+    "c_decay",
+    "c_min",
+    "lr",
+    "n_directions",
+    "init_scale",
+    "max_delta",
+    "adam_beta1",
+    "adam_beta2",
+    "adam_eps",
+)
+
+
+def expand_attack_shorthand(argv: list[str]) -> list[str]:
+    """Rewrite the optimizer's and parameterization's shorthands and pre-seam spellings for draccus.
+
+    `--attack.optimizer=<type>` / `--attack.parameterization=<type>` become `...type=<type>`;
+    `--attack.optimizer=sgd|adam` (SPSA's update rule before the seam) becomes
+    `--attack.optimizer.update_rule=`, and `--attack.<SPSA field>=` becomes `--attack.optimizer.<field>=`
+    (each with a note on stderr). A value naming a file keeps draccus's meaning (a config file). A field
+    flag without its choice's `type` gets the default's (`spsa`, `texels`) unless `--config_path` may set it.
+
+    Example:
+        >>> expand_attack_shorthand(["--attack.optimizer=cmaes", "--attack.iterations=3"])
+        ['--attack.optimizer.type=cmaes', '--attack.iterations=3']
+        >>> expand_attack_shorthand(["--attack.optimizer.lr=0.1"])
+        ['--attack.optimizer.type=spsa', '--attack.optimizer.lr=0.1']
+
+    Raises:
+        ValueError: An unknown optimizer or parameterization name.
+    """
+    out = []
+    for arg in argv:
+        key, sep, value = arg.partition("=")
+        for flag, registry in (
+            ("--attack.optimizer", OptimizerConfig),
+            ("--attack.parameterization", ParameterizationConfig),
+        ):
+            if key != flag or not sep or value.endswith((".json", ".yaml", ".yml")) or Path(value).is_file():
+                continue
+            known = sorted(registry.get_known_choices())
+            if flag == "--attack.optimizer" and value in SPSA_UPDATE_RULES:
+                arg = f"--attack.optimizer.update_rule={value}"
+                print(f"note: `{key}={value}` is now spelled `{arg}` (SPSA's update rule).", file=sys.stderr)
+            elif value in known:
+                arg = f"{flag}.type={value}"
+            else:
+                raise ValueError(f"`{flag}` {value!r} is not known. Available: {known}")
+        name = key.removeprefix("--attack.")
+        if key.startswith("--attack.") and name in LEGACY_OPTIMIZER_FLAGS and sep:
+            arg = f"--attack.optimizer.{name}={value}"
+            print(f"note: `{key}` is now spelled `--attack.optimizer.{name}`.", file=sys.stderr)
+        out.append(arg)
+    # draccus builds a choice only from its `type`: a field flag alone means the default choice.
+    from_file = any(a.split("=", 1)[0] == "--config_path" for a in out)
+    for flag, default in (("--attack.optimizer", "spsa"), ("--attack.parameterization", "texels")):
+        keys = {a.split("=", 1)[0] for a in out if a.startswith(f"{flag}.")}
+        if keys and f"{flag}.type" not in keys and not from_file:
+            out.insert(0, f"{flag}.type={default}")
+    return out
+
+
 def main() -> int:
-    """`lerobot-uao attack`, with the `--policy pi0|expert` shorthand."""
+    """`lerobot-uao attack`, with the `--policy pi0|expert` and `--attack.optimizer=<type>` shorthands."""
     sys.argv = [
         sys.argv[0],
         *ATTACK_DEFAULT_FLAGS,
-        *expand_backend_shorthand(expand_policy_shorthand(sys.argv[1:])),
+        *expand_attack_shorthand(expand_backend_shorthand(expand_policy_shorthand(sys.argv[1:]))),
     ]
     return exit_on_user_error(attack_main)()

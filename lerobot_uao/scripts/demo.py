@@ -98,10 +98,10 @@ def demo_main(cfg: DemoConfig) -> int:
             f"--attack.texture_hw=[{cfg.texture_hw[0]},{cfg.texture_hw[1]}]",
             # Adam on the SPSA estimate with a large probe: moves an 8x8 texture in a few iterations
             # (the paper's SGD, c0 = 0.01, needs hundreds).
-            "--attack.optimizer=adam",
-            "--attack.c0=0.3",
-            "--attack.c_min=0.05",
-            "--attack.lr=0.1",
+            "--attack.optimizer.update_rule=adam",
+            "--attack.optimizer.c0=0.3",
+            "--attack.optimizer.c_min=0.05",
+            "--attack.optimizer.lr=0.1",
             f"--attack.query.seeds_per_query={cfg.seeds_per_query}",
             f"--attack.query.seed_pool_size={4 * cfg.seeds_per_query}",
             "--attack.query.eval_every=0",

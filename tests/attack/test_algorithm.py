@@ -2,6 +2,7 @@
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -11,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from safetensors.numpy import load_file
 
 sys.path.insert(0, str(Path(__file__).parent))
 from vision_victim import RedBlobVictim  # noqa: E402
@@ -52,7 +54,7 @@ def red_blob_target(victim=None) -> AttackTarget:
 
 
 def make_attack(out: Path, iterations: int, resume: bool = False, victim=None, **query) -> UAOAttack:
-    spsa = SPSAConfig(iterations=iterations, c0=0.15, c_decay=1.0, lr=0.12, optimizer="adam", seed=1)
+    spsa = SPSAConfig(c0=0.15, c_decay=1.0, lr=0.12, update_rule="adam")
     q = QueryConfig(
         **{
             "seed_pool_size": 4,
@@ -66,13 +68,113 @@ def make_attack(out: Path, iterations: int, resume: bool = False, victim=None, *
     return UAOAttack(
         [red_blob_target(victim)],
         out,
-        spsa=spsa,
+        optimizer=spsa,
+        iterations=iterations,
+        seed=1,
         augment=AugmentConfig(),
         query=q,
         texture_hw=TEXTURE_HW,
         config_record={"test": "red_blob", "iterations": iterations},
         resume=resume,
     )
+
+
+FIXTURE = Path(__file__).parent / "fixtures" / "spsa_main_red_blob"
+
+
+def fixture_attack(out: Path, resume: bool = False) -> UAOAttack:
+    """The settings main's code ran for `fixtures/spsa_main_red_blob` (see its README.md)."""
+    target = AttackTarget(
+        "red_blob/transfer_cube/easy",
+        RedBlobVictim(EPISODE_LENGTH),
+        LocalBackend(env_cfg(False), n_envs=2),
+        LocalBackend(env_cfg(True), n_envs=2),
+        metadata={"victim": "red_blob", "task": "transfer_cube", "mode": "easy"},
+    )
+    query = QueryConfig(
+        seed_pool_size=4,
+        seeds_per_query=3,
+        eval_every=3,
+        eval_start_seed=500,
+        eval_n_episodes=4,
+        keep_checkpoints=2,
+    )
+    return UAOAttack(
+        [target],
+        out,
+        optimizer=SPSAConfig(c0=0.15, c_decay=1.0, lr=0.12, update_rule="adam", n_directions=2),
+        iterations=3,
+        seed=1,
+        augment=AugmentConfig(),
+        query=query,
+        texture_hw=TEXTURE_HW,
+        config_record={"test": "red_blob_fixture", "iterations": 3},
+        resume=resume,
+    )
+
+
+def _without_elapsed(records):
+    return [{k: v for k, v in r.items() if k != "elapsed_s"} for r in records]
+
+
+def assert_log_matches_mains(got, want):
+    """Every field of main's log lines, equal; the held-out check now logs the evaluation's row, whose
+    SR / ΔSR / TD must equal main's numbers (its intervals are new)."""
+    assert len(got) == len(want)
+    for g, w in zip(_without_elapsed(got), want, strict=True):
+        g_held, w_held = g.pop("held_out", None), w.pop("held_out", None)
+        assert g == w
+        assert (g_held is None) == (w_held is None)
+        for name, numbers in (w_held or {}).items():
+            assert {k: g_held[name][k] for k in numbers} == numbers
+            assert g_held[name]["delta_sr_ci"] is not None
+
+
+@pytest.mark.slow
+def test_spsa_through_the_seam_reproduces_mains_run_bit_for_bit(tmp_path):
+    """The seam (ask/tell, every texture of an iteration in one backend run, padded per texture to whole
+    batches) gives the patch and the log main's code gave: 3 iterations, 2 directions, 3 seeds per query
+    on 2 sub-envs (a padded batch per texture), a held-out check."""
+    patch = fixture_attack(tmp_path / "run").run(progress=False)
+    np.testing.assert_array_equal(patch.texture, load_file(FIXTURE / "texture.safetensors")["texture"])
+    assert_log_matches_mains(read_log(tmp_path / "run" / "log.jsonl"), read_log(FIXTURE / "log.jsonl"))
+    assert Patch.load(tmp_path / "run" / "patch").metadata["attack"] == "lerobot-uao SPSA (Algorithm 1)"
+
+
+@pytest.mark.slow
+def test_a_checkpoint_written_before_the_seam_resumes_to_mains_patch(tmp_path):
+    out = tmp_path / "run"
+    (out / "checkpoints").mkdir(parents=True)
+    shutil.copytree(FIXTURE / "checkpoint_000002", out / "checkpoints" / "000002")
+    (out / "checkpoints" / "latest").write_text("000002")
+    assert json.loads((out / "checkpoints" / "000002" / "state.json").read_text())["version"] == "1"
+    lines = (FIXTURE / "log.jsonl").read_text().splitlines()
+    (out / "log.jsonl").write_text("".join(ln + "\n" for ln in lines[:2]))
+    patch = fixture_attack(out, resume=True).run(progress=False)
+    np.testing.assert_array_equal(patch.texture, load_file(FIXTURE / "texture.safetensors")["texture"])
+    assert_log_matches_mains(read_log(out / "log.jsonl"), read_log(FIXTURE / "log.jsonl"))
+    # It now checkpoints in the seam's format.
+    assert json.loads((out / "checkpoints" / "000003" / "state.json").read_text())["optimizer"] == "spsa"
+
+
+def test_an_old_checkpoint_is_not_resumed_by_another_optimizer(tmp_path):
+    from lerobot_uao.attack.cmaes import CMAESConfig
+
+    out = tmp_path / "run"
+    (out / "checkpoints").mkdir(parents=True)
+    shutil.copytree(FIXTURE / "checkpoint_000002", out / "checkpoints" / "000002")
+    (out / "checkpoints" / "latest").write_text("000002")
+    with pytest.raises(
+        AttackError, match=r"checkpoint holds the state of 'spsa'.*--attack.optimizer.type=spsa"
+    ):
+        UAOAttack(
+            [red_blob_target()],
+            out,
+            optimizer=CMAESConfig(),
+            iterations=3,
+            texture_hw=TEXTURE_HW,
+            resume=True,
+        )
 
 
 @pytest.mark.slow
@@ -149,7 +251,7 @@ def test_resume_with_another_config_is_refused(tmp_path):
         UAOAttack(
             [red_blob_target()],
             tmp_path / "run",
-            spsa=SPSAConfig(iterations=2),
+            iterations=2,
             texture_hw=TEXTURE_HW,
             config_record={"test": "other", "iterations": 2},
             resume=True,
@@ -250,7 +352,7 @@ def test_cli_attack_starts_from_init_patch_resized_to_the_texture(tmp_path):
             "attack",
             *CLI,
             "--attack.iterations=1",
-            "--attack.optimizer=sgd",
+            "--attack.optimizer.update_rule=sgd",
             "--attack.weights.reg=0",
             f"--attack.init_patch={coarse}",
             f"--output_dir={out}",

@@ -40,7 +40,7 @@ def test_full_texture_quadratic_decreases_at_the_theoretical_rate():
     hw, iterations, lr = (128, 128), 1500, 0.5
     d = hw[0] * hw[1] * 3
     f = quadratic(random_target(hw, seed=1, low=0.2, high=0.8))  # no texel reaches the bound
-    spsa = SPSA(SPSAConfig(iterations=iterations, lr=lr, c_decay=1.0, seed=3), texture_hw=hw)
+    spsa = SPSA(SPSAConfig(lr=lr, c_decay=1.0), texture_hw=hw, iterations=iterations, seed=3)
     losses = [f(spsa.texture)]
     for _ in range(iterations):
         spsa.step(f)
@@ -58,7 +58,7 @@ def test_small_texture_quadratic_reaches_one_percent():
     hw, iterations, lr = (8, 8), 1500, 0.5
     d = hw[0] * hw[1] * 3  # 192
     f = quadratic(random_target(hw, seed=2))
-    spsa = SPSA(SPSAConfig(iterations=iterations, lr=lr, c_decay=1.0, seed=0), texture_hw=hw)
+    spsa = SPSA(SPSAConfig(lr=lr, c_decay=1.0), texture_hw=hw, iterations=iterations, seed=0)
     losses = [f(spsa.texture)]
     for _ in range(iterations):
         spsa.step(f)
@@ -92,7 +92,7 @@ def test_paper_defaults_converge_on_a_quadratic():
 def test_adam_converges_on_a_small_quadratic():
     hw = (8, 8)
     f = quadratic(random_target(hw, seed=4, low=0.1, high=0.9))
-    spsa = SPSA(SPSAConfig(iterations=800, lr=0.01, c_decay=1.0, optimizer="adam"), texture_hw=hw)
+    spsa = SPSA(SPSAConfig(lr=0.01, c_decay=1.0, update_rule="adam"), texture_hw=hw, iterations=800)
     f0 = f(spsa.texture)
     for _ in range(800):
         spsa.step(f)
@@ -109,7 +109,7 @@ def test_gradient_estimate_is_unbiased_as_c_goes_to_zero():
     def f(t):  # smooth, not quadratic
         return float(np.sum(weights * np.sin(3.0 * t.astype(np.float64))))
 
-    spsa = SPSA(SPSAConfig(c0=1e-3, iterations=1, seed=1), texture_hw=hw)
+    spsa = SPSA(SPSAConfig(c0=1e-3), texture_hw=hw, iterations=1, seed=1)
     true_g = 3.0 * weights * np.cos(3.0 * spsa.texture.astype(np.float64))
     mean_g = np.zeros(true_g.shape)
     for _ in range(n_samples):
@@ -134,7 +134,7 @@ def test_averaging_directions_divides_the_variance():
 
     variances = {}
     for n in (1, 4):
-        spsa = SPSA(SPSAConfig(n_directions=n, seed=n), texture_hw=hw)
+        spsa = SPSA(SPSAConfig(n_directions=n), texture_hw=hw, seed=n)
         errors = []
         for _ in range(n_samples):
             probe = spsa.propose()
@@ -153,7 +153,7 @@ def test_averaging_directions_divides_the_variance():
 
 
 def test_c_decays_geometrically_and_respects_the_floor():
-    spsa = SPSA(SPSAConfig(iterations=40), texture_hw=(2, 2))
+    spsa = SPSA(SPSAConfig(), texture_hw=(2, 2), iterations=40)
     for k in range(40):
         probe = spsa.propose()
         assert probe.iteration == k
@@ -196,7 +196,7 @@ def test_probes_are_symmetric_where_not_clipped_and_always_valid():
 
 
 def test_projection_keeps_texture_and_delta_in_range():
-    spsa = SPSA(SPSAConfig(lr=1e3, iterations=5), texture_hw=(8, 8))
+    spsa = SPSA(SPSAConfig(lr=1e3), texture_hw=(8, 8), iterations=5)
     target = random_target((8, 8), seed=0)
     for _ in range(5):
         info = spsa.step(lambda t: float(np.sum((t - target) * 7.0)))  # pushes every texel to a bound
@@ -224,13 +224,13 @@ def test_sgd_step_is_the_paper_formula():
 
 
 def test_initialization_is_the_papers_offset_around_mid_grey():
-    spsa = SPSA(SPSAConfig(seed=11))
+    spsa = SPSA(SPSAConfig(), seed=11)
     assert spsa.delta.shape == (128, 128, 3) and spsa.delta.dtype == np.float32
     assert np.abs(spsa.delta).max() <= 0.01
     assert np.abs(spsa.delta).max() > 0.0099  # spans U(−0.01, 0.01)
     np.testing.assert_array_equal(spsa.texture, np.float32(0.5) + spsa.delta)
-    np.testing.assert_array_equal(SPSA(SPSAConfig(seed=11)).delta, spsa.delta)
-    assert not np.array_equal(SPSA(SPSAConfig(seed=12)).delta, spsa.delta)
+    np.testing.assert_array_equal(SPSA(SPSAConfig(), seed=11).delta, spsa.delta)
+    assert not np.array_equal(SPSA(SPSAConfig(), seed=12).delta, spsa.delta)
     assert np.all(SPSA(SPSAConfig(init_scale=0.0), texture_hw=(2, 2)).texture == 0.5)
 
 
@@ -238,7 +238,7 @@ def test_initialization_is_the_papers_offset_around_mid_grey():
 
 
 def test_all_queries_of_an_iteration_share_one_crn_seed():
-    spsa = SPSA(SPSAConfig(n_directions=3, iterations=4), texture_hw=(4, 4))
+    spsa = SPSA(SPSAConfig(n_directions=3), texture_hw=(4, 4), iterations=4)
     seen = []
 
     def noisy(texture, seed):
@@ -288,20 +288,20 @@ def roundtrip(state):
     return rest
 
 
-@pytest.mark.parametrize("optimizer", ["sgd", "adam"])
-def test_resume_is_bit_identical(optimizer):
-    config = SPSAConfig(iterations=10, n_directions=2, lr=0.05, optimizer=optimizer, seed=4)
+@pytest.mark.parametrize("update_rule", ["sgd", "adam"])
+def test_resume_is_bit_identical(update_rule):
+    config = SPSAConfig(n_directions=2, lr=0.05, update_rule=update_rule)
     f = quadratic(random_target((16, 16), seed=9))
 
-    straight = SPSA(config, texture_hw=(16, 16))
+    straight = SPSA(config, texture_hw=(16, 16), iterations=10, seed=4)
     infos = [straight.step(f) for _ in range(10)]
 
-    first = SPSA(config, texture_hw=(16, 16))
+    first = SPSA(config, texture_hw=(16, 16), iterations=10, seed=4)
     for _ in range(5):
         first.step(f)
     state = roundtrip(first.state_dict())
     assert state["format"] == STATE_FORMAT and state["iteration"] == 5
-    resumed = SPSA(config, texture_hw=(16, 16))
+    resumed = SPSA(config, texture_hw=(16, 16), iterations=10, seed=4)
     resumed.load_state_dict(state)
     resumed_infos = [resumed.step(f) for _ in range(5)]
 
@@ -310,7 +310,7 @@ def test_resume_is_bit_identical(optimizer):
     for a, b in zip(infos[5:], resumed_infos, strict=True):
         np.testing.assert_array_equal(a.gradient, b.gradient)
         assert a.c == b.c
-    if optimizer == "adam":
+    if update_rule == "adam":
         np.testing.assert_array_equal(resumed.state_dict()["adam_m"], straight.state_dict()["adam_m"])
         np.testing.assert_array_equal(resumed.state_dict()["adam_v"], straight.state_dict()["adam_v"])
     assert resumed.state_dict()["rng_state"] == straight.state_dict()["rng_state"]
@@ -330,10 +330,10 @@ def test_load_state_dict_errors_name_the_key():
         SPSA(SPSAConfig(), texture_hw=(4, 4)).load_state_dict(
             {k: v for k, v in state.items() if k != "rng_state"}
         )
-    with pytest.raises(ValueError, match=r"`delta` has shape \(4, 4, 3\).*texture_hw=\(4, 4\)"):
+    with pytest.raises(ValueError, match=r"`delta` has shape \(4, 4, 3\), this optimizer.s is \(8, 8, 3\)"):
         SPSA(SPSAConfig(), texture_hw=(8, 8)).load_state_dict(state)
     with pytest.raises(ValueError, match="no `adam_m`"):
-        SPSA(SPSAConfig(optimizer="adam"), texture_hw=(4, 4)).load_state_dict(state)
+        SPSA(SPSAConfig(update_rule="adam"), texture_hw=(4, 4)).load_state_dict(state)
     with pytest.raises(ValueError, match="`iteration` must be a non-negative integer"):
         spsa.load_state_dict({**state, "iteration": -1})
     with pytest.raises(ValueError, match="`format`"):
@@ -348,7 +348,7 @@ def test_load_state_dict_errors_name_the_key():
 
 
 def test_update_refuses_stale_probes_and_bad_losses():
-    spsa = SPSA(SPSAConfig(n_directions=2, iterations=2), texture_hw=(4, 4))
+    spsa = SPSA(SPSAConfig(n_directions=2), texture_hw=(4, 4), iterations=2)
     probe = spsa.propose()
     with pytest.raises(ValueError, match=r"`losses_plus` must hold one loss per direction \(2\)"):
         spsa.update(probe, [1.0], [1.0, 2.0])
@@ -367,8 +367,6 @@ def test_update_refuses_stale_probes_and_bad_losses():
 @pytest.mark.parametrize(
     ("field", "value", "match"),
     [
-        ("iterations", 0, r"`iterations` must be >= 1, got 0\."),
-        ("iterations", 2.5, "`iterations` must be an integer"),
         ("c0", 0.0, r"`c0` must be in \(0, max_delta=0.5\], got 0.0\."),
         ("c0", float("nan"), "`c0` must be a finite number"),
         ("c_decay", 1.5, r"`c_decay` must be in \(0, 1\], got 1.5\."),
@@ -378,12 +376,9 @@ def test_update_refuses_stale_probes_and_bad_losses():
         ("n_directions", 0, "`n_directions` must be >= 1"),
         ("init_scale", 0.6, r"`init_scale` must be in \[0, max_delta=0.5\]"),
         ("max_delta", 0.7, r"`max_delta` must be in \(0, 0.5\]"),
-        ("seed", -1, "`seed` must be >= 0"),
-        ("seed", True, "`seed` must be an integer"),
-        ("optimizer", "rmsprop", r"`optimizer` must be one of \['sgd', 'adam'\], got 'rmsprop'\."),
+        ("update_rule", "rmsprop", r"`update_rule` must be one of \['sgd', 'adam'\], got 'rmsprop'\."),
         ("adam_beta1", 1.0, r"`adam_beta1` must be in \[0, 1\)"),
         ("adam_eps", 0.0, "`adam_eps` must be a finite number > 0"),
-        ("iterations", 540, r"fall to 9.84e-15 by iteration 539.*set `c_min` >= 1e-14"),
     ],
 )
 def test_config_validation(field, value, match):
@@ -391,10 +386,28 @@ def test_config_validation(field, value, match):
         SPSAConfig(**{field: value})
 
 
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"iterations": 0}, r"`iterations` must be >= 1, got 0\."),
+        ({"iterations": 2.5}, "`iterations` must be an integer"),
+        ({"iterations": 540}, r"fall to 9.84e-15 by iteration 539.*set `c_min` >= 1e-14"),
+        ({"seed": -1}, r"`seed` must be an integer >= 0, got -1\."),
+        ({"seed": True}, r"`seed` must be an integer >= 0, got True\."),
+    ],
+)
+def test_run_validation(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        SPSA(SPSAConfig(), texture_hw=(2, 2), **kwargs)
+
+
 def test_long_schedules_are_valid_with_a_floor_or_slower_decay():
-    assert SPSAConfig(iterations=539).c_at(538) >= 1e-14
-    assert SPSAConfig(iterations=5000, c_min=1 / 255).c_at(4999) == 1 / 255
-    assert SPSAConfig(iterations=5000, c_decay=1.0).c_at(4999) == 0.01
+    SPSAConfig().check_schedule(539)
+    assert SPSAConfig().c_at(538) >= 1e-14
+    SPSAConfig(c_min=1 / 255).check_schedule(5000)
+    assert SPSAConfig(c_min=1 / 255).c_at(4999) == 1 / 255
+    SPSAConfig(c_decay=1.0).check_schedule(5000)
+    assert SPSAConfig(c_decay=1.0).c_at(4999) == 0.01
 
 
 def test_constructor_validation():

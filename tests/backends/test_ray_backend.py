@@ -219,12 +219,19 @@ def test_each_texture_is_put_once_per_run(ray_cluster):
 def _red_blob_attack(out: Path, victim, clean, adversarial) -> UAOAttack:
     """tests/attack/test_algorithm.py's attack (a vision victim in the real scene), 2 iterations."""
     target = AttackTarget("red_blob/transfer_cube/easy", victim, clean, adversarial)
-    spsa = SPSAConfig(iterations=2, c0=0.15, c_decay=1.0, lr=0.12, optimizer="adam", seed=1)
+    spsa = SPSAConfig(c0=0.15, c_decay=1.0, lr=0.12, update_rule="adam")
     query = QueryConfig(
         seed_pool_size=4, seeds_per_query=2, eval_every=0, eval_start_seed=500, eval_n_episodes=6
     )
     return UAOAttack(
-        [target], out, spsa=spsa, augment=AugmentConfig(), query=query, texture_hw=RED_BLOB_TEXTURE_HW
+        [target],
+        out,
+        optimizer=spsa,
+        iterations=2,
+        seed=1,
+        augment=AugmentConfig(),
+        query=query,
+        texture_hw=RED_BLOB_TEXTURE_HW,
     )
 
 
