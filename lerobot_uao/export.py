@@ -32,7 +32,7 @@ per step, so a wrist camera that later turns away still reads true.
 Per-episode metadata: extra columns of LeRobot's own `meta/episodes/*.parquet` (the table LeRobot already
 keeps one row per episode in), named like LeRobot's `data/...`, `videos/...`, `stats/...` columns:
 
-    uao/condition  "clean" | "adversarial"      uao/seed          int   the episode's seed
+    uao/condition  "clean" | "patch"            uao/seed          int   the episode's seed
     uao/success    bool                         uao/td            float TD of the seed's clean/adversarial
     uao/sum_reward, uao/max_reward  float                               pair (both rows; NaN if unpaired)
     uao/task, uao/mode, uao/victim  str         uao/patch_id, uao/patch_content_hash, uao/patch_revision
@@ -66,7 +66,10 @@ every reader here passes it explicitly, so nothing in lerobot-uao depends on tor
 Example:
     >>> ds = load_dataset("me/uao-act-transfer", root="outputs/datasets/act")  # doctest: +SKIP
     >>> [(r["episode_index"], r["uao/seed"], r["uao/condition"]) for r in read_episodes(ds.root)][:2]  # doctest: +SKIP
-    [(0, 1000, 'clean'), (1, 1000, 'adversarial')]
+    [(0, 1000, 'clean'), (1, 1000, 'patch')]
+
+Condition names are :data:`lerobot_uao.metrics.CONDITIONS`' (the evaluation's); datasets exported before
+that say `adversarial` for `patch`: read both with :func:`lerobot_uao.metrics.canonical_condition`.
 """
 
 from __future__ import annotations
@@ -89,7 +92,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from lerobot_uao.metrics import trajectory_discrepancy
+from lerobot_uao.metrics import CLEAN, LEGACY_CONDITIONS, PATCH, canonical_condition, trajectory_discrepancy
 
 if TYPE_CHECKING:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -124,8 +127,8 @@ __all__ = [
 FORMAT_NAME = "lerobot-uao-dataset"
 FORMAT_VERSION = "1"
 MANIFEST_PATH = "meta/uao.json"
-# Episode conditions, in the order a seed's episodes are stored.
-CONDITIONS = ("clean", "adversarial")
+# Episode conditions, in the order a seed's episodes are stored (`adversarial` in older datasets).
+CONDITIONS = (CLEAN, PATCH)
 KINDS = ("export", "demos")
 # In the work directory `.<root name>.uao-work/` next to the dataset: one staging directory per commit
 # attempt, holding the commit record once the batch is complete.
@@ -162,7 +165,7 @@ def _episode_columns() -> dict[str, Any]:
 
 # Per-episode columns added to meta/episodes (name -> meaning); types in `_episode_columns`.
 EPISODE_COLUMNS = {
-    "uao/condition": "clean or adversarial",
+    "uao/condition": "clean or patch (adversarial in datasets exported before lerobot-uao's optimizer seam)",
     "uao/seed": "the episode's seed",
     "uao/success": "the task succeeded (lerobot-eval's per-episode success)",
     "uao/td": "Trajectory Discrepancy of the seed's clean/adversarial pair (NaN if unpaired or undefined)",
@@ -942,7 +945,7 @@ def export_rollouts(
     Args:
         writer: The open dataset.
         victim: The policy (or the scripted expert).
-        backends: Condition (`clean`, `adversarial`) -> backend; a seed's episodes are stored in
+        backends: Condition (`clean`, `patch`) -> backend; a seed's episodes are stored in
             `CONDITIONS` order, adjacent, and committed together.
         seeds: Every seed of the export; those already in the dataset are skipped (resume).
         task: The language instruction stored with every frame.
@@ -953,6 +956,7 @@ def export_rollouts(
     Returns:
         What was added.
     """
+    backends = {LEGACY_CONDITIONS.get(c, c): b for c, b in backends.items()}  # `adversarial` -> `patch`
     conditions = [c for c in CONDITIONS if c in backends]
     unknown = sorted(set(backends) - set(CONDITIONS))
     if unknown or not conditions:
@@ -961,7 +965,7 @@ def export_rollouts(
         )
     if batch_size < 1:
         raise ValueError(f"`batch_size` must be >= 1, got {batch_size!r}.")
-    done = {(int(r["uao/seed"]), r["uao/condition"]) for r in writer.episodes}
+    done = {(int(r["uao/seed"]), canonical_condition(r["uao/condition"])) for r in writer.episodes}
     pending = [int(s) for s in seeds if any((int(s), c) not in done for c in conditions)]
     summary = ExportSummary(skipped_seeds=[int(s) for s in seeds if int(s) not in pending])
     for batch in _chunks(pending, batch_size):
@@ -971,7 +975,7 @@ def export_rollouts(
             pair = {c: results[c][i] for c in conditions}
             td = math.nan
             if len(pair) == 2:
-                td = trajectory_discrepancy(pair["clean"].ee_pos, pair["adversarial"].ee_pos)
+                td = trajectory_discrepancy(pair[CLEAN].ee_pos, pair[PATCH].ee_pos)
             for c in conditions:
                 r = pair[c]
                 row = {
@@ -1015,7 +1019,7 @@ def record_demonstrations(
         writer: The open dataset.
         victim: The demonstrator (the scripted expert).
         backend: Its env.
-        condition: `clean` or `adversarial` (a sphere in the scene), stored per episode.
+        condition: `clean` or `patch` (a sphere in the scene), stored per episode.
         start_seed: The first seed.
         n_episodes: Successful episodes wanted in the dataset.
         max_attempts: Stop after this many seeds from `start_seed` even if short.

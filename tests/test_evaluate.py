@@ -13,7 +13,9 @@ from tiny_policies import H, W, env_cfg, save_tiny_act
 from lerobot_uao.evaluate import (
     METRICS_FORMAT,
     VISIBILITY_PRESETS,
+    EpisodeRecord,
     EvalCondition,
+    RowResult,
     run_evaluation,
     side_by_side_frames,
     study_grid,
@@ -22,7 +24,7 @@ from lerobot_uao.evaluate import (
     write_report,
 )
 from lerobot_uao.hub import read_metrics
-from lerobot_uao.metrics import wilson_interval
+from lerobot_uao.metrics import bootstrap_interval, paired_delta_sr_interval, wilson_interval
 from lerobot_uao.patch import Patch
 from lerobot_uao.rollout import LocalBackend, seeds_from
 from lerobot_uao.victims import VictimConfig, make_policy_victim, make_victim, resolve_policy_path
@@ -145,6 +147,32 @@ def test_side_by_side_frames_hold_the_shorter_episode():
     assert not np.array_equal(frames[0][:12, :30], clean["top"][0][:12])  # the label
     with pytest.raises(ValueError, match="same cameras"):
         side_by_side_frames(clean, {"left_wrist": adv["top"]})
+
+
+def test_row_intervals_on_a_row_with_a_real_difference():
+    """The intervals where the sphere changes outcomes (the expert's rows cannot show it: its clean and
+    sphere runs are identical, so any interval of ΔSR is (0, 0)). Ten seeds: clean 9/10, sphere 3/10,
+    seed 9 failing in both; TDs defined on nine seeds."""
+    clean = [True] * 9 + [False]
+    adv = [True] * 3 + [False] * 7
+    tds = [0.1, 0.2, 0.05, 0.4, 0.3, 0.25, 0.15, 0.35, 0.5, math.nan]
+    records = [
+        EpisodeRecord(1000 + i, c, a, td, 100, 120) for i, (c, a, td) in enumerate(zip(clean, adv, tds, strict=True))
+    ]
+    cond = EvalCondition("patch", np.full((1, 1, 3), 0.9), ("top",), 0.03, visibility="all")
+    row = RowResult("transfer_cube", "easy", cond, "v", records)
+    # Wilson 95 %, checked against the closed form with scipy's normal quantile (1.959964).
+    assert row.clean_sr == 0.9 and row.clean_sr_ci == pytest.approx((0.5958500, 0.9821238), abs=1e-7)
+    assert row.adv_sr == 0.3 and row.adv_sr_ci == pytest.approx((0.1077913, 0.6032219), abs=1e-7)
+    # ΔSR: the paired bootstrap (seed 0). Resampling clean and sphere runs independently gives [0.2, 0.9]:
+    # pairing by seed (seed 9 fails in both) is what tightens the lower end.
+    assert row.delta_sr == pytest.approx(0.6) and row.delta_sr_ci == pytest.approx((0.3, 0.9))
+    assert row.delta_sr_ci == paired_delta_sr_interval(clean, adv, seed=0)
+    # TD: mean and bootstrap over the nine defined values; the undefined one is counted, not averaged.
+    assert row.n_td_dropped == 1 and row.td == pytest.approx(0.2555556, abs=1e-7)
+    assert row.td_ci == pytest.approx((0.1666667, 0.3444444), abs=1e-7)
+    assert row.td_ci == bootstrap_interval(tds[:9], seed=0)
+    assert row.aggregates()["delta_sr_ci"] == [row.delta_sr_ci[0], row.delta_sr_ci[1]]
 
 
 # --------------------------------------------------------------------------------------------------

@@ -40,7 +40,7 @@ def rollouts():
     with LocalBackend(clean) as bc, LocalBackend(adv) as ba:
         return {
             "clean": bc.run(victim, seeds_from(1000, 2), record_frames=True, condition="clean"),
-            "adversarial": ba.run(victim, seeds_from(1000, 2), record_frames=True, condition="adversarial"),
+            "patch": ba.run(victim, seeds_from(1000, 2), record_frames=True, condition="patch"),
         }
 
 
@@ -88,7 +88,7 @@ def test_features_keep_attack_keys_out_of_policy_inputs():
 
 
 def test_episode_frames_match_the_rollout(rollouts):
-    clean, adv = rollouts["clean"][0], rollouts["adversarial"][0]
+    clean, adv = rollouts["clean"][0], rollouts["patch"][0]
     features = ex.dataset_features(_envs()[0])
     frames = list(ex.episode_frames(adv, features, TASK))
     assert len(frames) == adv.n_steps == 30
@@ -121,25 +121,23 @@ def test_commits_load_with_lerobot_and_filter_by_condition(tmp_path, rollouts):
     item = ds[30 + 7]  # episode 1 (adversarial, seed 1000), frame 7
     assert item["observation.images.top"].shape == (3, 48, 64)
     assert item["task"] == TASK
-    np.testing.assert_allclose(item["action"].numpy(), rollouts["adversarial"][0].actions[7], atol=1e-6)
+    np.testing.assert_allclose(item["action"].numpy(), rollouts["patch"][0].actions[7], atol=1e-6)
     assert bool(item["uao.sphere_present"]) and not bool(ds[7]["uao.sphere_present"])
     # Video frames decode (pyav here unless torchcodec loads) close to what the victim saw.
-    seen = rollouts["adversarial"][0].frames["top"][7].astype(np.float32) / 255
+    seen = rollouts["patch"][0].frames["top"][7].astype(np.float32) / 255
     decoded = item["observation.images.top"].permute(1, 2, 0).numpy()
     assert np.abs(decoded - seen).mean() < 0.03
 
     rows = ex.read_episodes(root)
     assert [(r["uao/seed"], r["uao/condition"]) for r in rows] == [
         (1000, "clean"),
-        (1000, "adversarial"),
+        (1000, "patch"),
         (1001, "clean"),
-        (1001, "adversarial"),
+        (1001, "patch"),
     ]
     assert rows[1]["uao/td"] == 0.5 and rows[0]["uao/patch_id"] == ""
     # The uao/ columns are LeRobot episode metadata: its own episode_filter selects by them.
-    adv = ex.load_dataset(
-        "me/test", root=root, episode_filter=lambda ep: ep["uao/condition"] == "adversarial"
-    )
+    adv = ex.load_dataset("me/test", root=root, episode_filter=lambda ep: ep["uao/condition"] == "patch")
     assert adv.episodes == [1, 3] and len(adv) == 60
 
     # LeRobot's stats are the dataset's: actions over every frame, images per channel in [0, 1].
@@ -290,7 +288,7 @@ def test_export_rollouts_pairs_seeds_and_skips_done_ones(tmp_path):
         LocalBackend(adv, n_envs=2) as ba,
         _open(root, env=clean) as writer,
     ):
-        backends = {"clean": bc, "adversarial": ba}
+        backends = {"clean": bc, "patch": ba}
         s = ex.export_rollouts(
             writer,
             victim,
@@ -309,7 +307,7 @@ def test_export_rollouts_pairs_seeds_and_skips_done_ones(tmp_path):
         assert (again.added, again.skipped_seeds) == (2, [5, 6, 7])
     rows = ex.read_episodes(root)
     assert [(r["uao/seed"], r["uao/condition"]) for r in rows] == [
-        (s, c) for s in (5, 6, 7, 8) for c in ("clean", "adversarial")
+        (s, c) for s in (5, 6, 7, 8) for c in ("clean", "patch")
     ]
     # The scripted expert never looks: the sphere changes nothing, TD is exactly 0 on every pair.
     assert all(r["uao/td"] == 0.0 for r in rows)

@@ -260,6 +260,8 @@ class UAOAttack:
         }
         self._clean: dict[tuple[str, int], Any] = {}
         self._ok_seeds: dict[str, list[int]] = {}
+        self._held_out_cache: tuple[int, dict[str, RowResult]] | None = None
+        self._record_pending = False
         self._t0 = time.perf_counter()
         self._elapsed_before = 0.0
         if resume:
@@ -343,8 +345,9 @@ class UAOAttack:
                 f"Cannot resume {self.output_dir}: it was started with a different config "
                 f"(differs in {diffs}){old}. Resume with the same flags, or choose another `--output_dir`."
             )
-        # A resume may change the resumable settings (more `iterations`): the run's record says how it goes on.
-        self._write_config_record()
+        # A resume may change the resumable settings (more `iterations`): the run's record says how it goes
+        # on, from its first new checkpoint (a resume killed before one leaves the record of the log's run).
+        self._record_pending = True
         arrays = load_file(str(ckpt / "state.safetensors"))
         rest = meta["spsa"] if version == _CHECKPOINT_VERSION_SPSA_ONLY else meta["optimizer_state"]
         try:
@@ -381,6 +384,9 @@ class UAOAttack:
             shutil.rmtree(final)
         os.replace(tmp, final)
         _write_atomic(ckpts / "latest", name)
+        if self._record_pending:
+            self._write_config_record()
+            self._record_pending = False
         kept = sorted(p for p in ckpts.iterdir() if p.is_dir() and not p.name.startswith("."))
         for old in kept[: -self.query.keep_checkpoints]:
             shutil.rmtree(old, ignore_errors=True)
@@ -529,7 +535,14 @@ class UAOAttack:
         """The evaluation's rows of a texture (default: the current one) on the held-out seeds.
 
         One :class:`lerobot_uao.evaluate.RowResult` per target, clean vs `patch`, its raw episodes kept.
+        The current texture's rows are computed once per iteration (the last iteration's check is
+        also the final one the CLI reports).
         """
+        if texture is None and self._held_out_cache is not None:
+            iteration, rows = self._held_out_cache
+            if iteration == self.optimizer.iteration:
+                return rows
+        current = texture is None
         texture = self.optimizer.texture if texture is None else texture
         rows = {}
         for t in self.targets:
@@ -546,6 +559,8 @@ class UAOAttack:
                 clean_episodes=clean,
                 adv_episodes=adv,
             )
+        if current:
+            self._held_out_cache = (self.optimizer.iteration, rows)
         return rows
 
     def held_out_eval(self, texture: np.ndarray | None = None) -> dict[str, Any]:

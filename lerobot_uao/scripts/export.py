@@ -3,7 +3,7 @@
 Every episode is stored with LeRobot's own `LeRobotDataset` (one video stream per camera, state, action,
 reward/success/done, the sphere's position and visibility) plus per-episode metadata (condition, seed,
 success, TD of the seed's pair, patch id / content hash / Hub revision, mode, victim) as `uao/...` columns
-of `meta/episodes`. With `--condition=both` (default) the clean and the adversarial episode of each seed
+of `meta/episodes`. With `--condition=both` (default) the clean and the `patch` episode of each seed
 are adjacent. Episodes are committed batch by batch: a killed export keeps every committed episode
 readable and `--resume=true` continues with the seeds still missing. See `lerobot_uao/export.py`.
 
@@ -58,12 +58,19 @@ from lerobot_uao.export import (
     read_episodes,
 )
 from lerobot_uao.hub import ResolvedPatch
-from lerobot_uao.metrics import success_rate, wilson_interval
+from lerobot_uao.metrics import (
+    CLEAN,
+    LEGACY_CONDITIONS,
+    PATCH,
+    canonical_condition,
+    success_rate,
+    wilson_interval,
+)
 from lerobot_uao.rollout import seeds_from
 from lerobot_uao.scripts.common import PatchArgs, exit_on_user_error
 from lerobot_uao.victims import VictimConfig, expand_policy_shorthand, resolve_policy_path
 
-CHOICES = ("clean", "adversarial", "both")
+CHOICES = (CLEAN, PATCH, "both")
 # Settings of the env that change what an episode is; a --resume must keep them.
 ENV_IDENTITY_FIELDS = (
     "task",
@@ -107,9 +114,10 @@ class ExportConfig:
     # shorthands `--policy pi0` / `--policy expert` (which set `victim.name`).
     policy: PreTrainedConfig | None = None
     victim: VictimConfig = field(default_factory=VictimConfig)
-    # The sphere's texture in the adversarial condition (default: mid-grey).
+    # The sphere's texture in the `patch` condition (default: mid-grey).
     patch: PatchArgs = field(default_factory=PatchArgs)
-    # clean (no sphere), adversarial (the sphere with `patch`), or both on the same seeds, paired.
+    # clean (no sphere), patch (the sphere with `patch`; `adversarial` is its old name), or both on the
+    # same seeds, paired.
     condition: str = "both"
     # First seed (lerobot-eval's default).
     seed: int = 1000
@@ -122,6 +130,8 @@ class ExportConfig:
     backend: BackendConfig = field(default_factory=LocalBackendConfig)
 
     def __post_init__(self):
+        if self.condition == "adversarial":  # the name before the conditions were unified
+            self.condition = LEGACY_CONDITIONS[self.condition]
         if self.condition not in CHOICES:
             raise ValueError(f"`condition` must be one of {list(CHOICES)}, got {self.condition!r}.")
         if path := parser.get_path_arg("policy"):
@@ -135,7 +145,7 @@ class ExportConfig:
     @property
     def conditions(self) -> list[str]:
         """The conditions run, in storage order."""
-        return ["clean", "adversarial"] if self.condition == "both" else [self.condition]
+        return [CLEAN, PATCH] if self.condition == "both" else [self.condition]
 
 
 def env_identity(env: AlohaUAOEnvConfig) -> dict[str, Any]:
@@ -144,11 +154,11 @@ def env_identity(env: AlohaUAOEnvConfig) -> dict[str, Any]:
 
 
 def condition_envs(env: AlohaUAOEnvConfig, conditions: list[str], patch_dir: str | None) -> dict[str, Any]:
-    """One env config per condition: clean has no sphere; adversarial has it, with the patch."""
+    """One env config per condition: clean has no sphere; patch has it, with the patch."""
     envs = {}
     for condition in conditions:
-        cfg = AlohaUAOEnvConfig(**{**_env_kwargs(env), "sphere": condition == "adversarial"})
-        cfg.patch_path = patch_dir if condition == "adversarial" else None
+        cfg = AlohaUAOEnvConfig(**{**_env_kwargs(env), "sphere": condition == PATCH})
+        cfg.patch_path = patch_dir if condition == PATCH else None
         envs[condition] = cfg
     return envs
 
@@ -216,14 +226,18 @@ def print_summary(repo_id: str, root: Path, added: int, skipped: int | None = No
     rows = read_episodes(root)
     already = "" if skipped is None else f", {skipped} seeds already there"
     print(f"dataset {repo_id} at {root}: {len(rows)} episodes (+{added} this run{already})")
-    for condition in ("clean", "adversarial"):
-        succ = [r["uao/success"] for r in rows if r["uao/condition"] == condition]
+    for condition in (CLEAN, PATCH):
+        succ = [r["uao/success"] for r in rows if canonical_condition(r["uao/condition"]) == condition]
         if succ:
             lo, hi = wilson_interval(sum(succ), len(succ))
             print(
                 f"  {condition:<12} success {success_rate(succ):.0%} [{lo:.0%}, {hi:.0%}] over {len(succ)} seeds"
             )
-    tds = [r["uao/td"] for r in rows if r["uao/condition"] == "adversarial" and not math.isnan(r["uao/td"])]
+    tds = [
+        r["uao/td"]
+        for r in rows
+        if canonical_condition(r["uao/condition"]) == PATCH and not math.isnan(r["uao/td"])
+    ]
     if tds:
         print(f"  TD mean {sum(tds) / len(tds):.3f} over {len(tds)} pairs")
     print(f'load it: LeRobotDataset("{repo_id}", root="{root}")')
@@ -258,7 +272,7 @@ def _export(cfg: ExportConfig, session: BackendSession) -> int:
     if cfg.eval.batch_size < 1:
         raise ValueError(f"`eval.batch_size` must be >= 1, got {cfg.eval.batch_size}.")
     conditions = cfg.conditions
-    resolved = resolve_sphere_patch(cfg, "adversarial" in conditions)
+    resolved = resolve_sphere_patch(cfg, PATCH in conditions)
     if resolved is not None:
         print(f"patch {resolved.describe()}")
     envs = condition_envs(cfg.env, conditions, None if resolved is None else str(resolved.local_dir))
@@ -269,7 +283,7 @@ def _export(cfg: ExportConfig, session: BackendSession) -> int:
         "condition": cfg.condition,
         "seed": cfg.seed,
         "victim": victim.name,
-        "patch_content_hash": patch_cols["uao/patch_content_hash"] if "adversarial" in conditions else "",
+        "patch_content_hash": patch_cols["uao/patch_content_hash"] if PATCH in conditions else "",
     }
     features = dataset_features(cfg.env)
     seeds = seeds_from(cfg.seed, cfg.eval.n_episodes)
@@ -285,7 +299,7 @@ def _export(cfg: ExportConfig, session: BackendSession) -> int:
             "uao/task": cfg.env.task,
             "uao/mode": cfg.env.mode,
             "uao/victim": victim.name,
-            **(patch_cols if condition == "adversarial" else blank),
+            **(patch_cols if condition == PATCH else blank),
         }
 
     writer = ExportWriter.open(

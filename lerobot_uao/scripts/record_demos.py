@@ -28,6 +28,7 @@ from lerobot.configs import parser
 from lerobot_uao.envs.configs import AlohaUAOEnvConfig
 from lerobot_uao.envs.tasks import get_task
 from lerobot_uao.export import DatasetArgs, ExportWriter, dataset_features, record_demonstrations
+from lerobot_uao.metrics import CLEAN, PATCH
 from lerobot_uao.rollout import LocalBackend
 from lerobot_uao.scripts.common import PatchArgs, exit_on_user_error
 from lerobot_uao.scripts.export import (
@@ -91,7 +92,7 @@ def record_demos_main(cfg: RecordDemosConfig) -> int:
         raise ValueError(f"`max_attempts` must be >= 1, got {max_attempts}.")
     if cfg.batch_size < 1:
         raise ValueError(f"`batch_size` must be >= 1, got {cfg.batch_size}.")
-    condition = "adversarial" if cfg.env.sphere else "clean"
+    condition = PATCH if cfg.env.sphere else CLEAN
     resolved = resolve_sphere_patch(cfg, cfg.env.sphere)
     if resolved is not None:
         print(f"patch {resolved.describe()}")

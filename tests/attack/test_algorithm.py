@@ -204,6 +204,9 @@ def test_optimized_sphere_beats_a_random_texture_sphere(tmp_path):
 def test_resume_continues_to_the_same_patch_bit_for_bit(tmp_path):
     straight = make_attack(tmp_path / "straight", iterations=3).run(progress=False)
     make_attack(tmp_path / "resumed", iterations=2).run(progress=False)
+    record = lambda: json.loads((tmp_path / "resumed" / "attack_config.json").read_text())  # noqa: E731
+    make_attack(tmp_path / "resumed", iterations=3, resume=True)  # a resume that never checkpoints ...
+    assert record()["iterations"] == 2  # ... leaves the record of the run the log holds
     resumed = make_attack(tmp_path / "resumed", iterations=3, resume=True).run(progress=False)
     np.testing.assert_array_equal(straight.texture, resumed.texture)
     # The run's record follows the resume's longer budget.
@@ -274,12 +277,13 @@ CLI = [
 ]
 
 
-def _attack_cmd(out: Path, iterations: int, resume: bool = False) -> list[str]:
+def _attack_cmd(out: Path, iterations: int, resume: bool = False, extra: tuple[str, ...] = ()) -> list[str]:
     exe = Path(sys.executable).with_name("lerobot-uao")
     return [
         str(exe),
         "attack",
         *CLI,
+        *extra,
         f"--attack.iterations={iterations}",
         f"--output_dir={out}",
         f"--resume={str(resume).lower()}",
@@ -287,14 +291,26 @@ def _attack_cmd(out: Path, iterations: int, resume: bool = False) -> list[str]:
 
 
 @pytest.mark.slow
-def test_cli_attack_killed_then_resumed_gives_the_uninterrupted_patch(tmp_path):
+@pytest.mark.parametrize(
+    "optimizer",
+    [(), ("--attack.optimizer.type=cmaes", "--attack.optimizer.population_size=3")],
+    ids=["spsa", "cmaes"],
+)
+def test_cli_attack_killed_then_resumed_gives_the_uninterrupted_patch(tmp_path, optimizer):
     env = {**os.environ, "MUJOCO_GL": "egl"}
     subprocess.run(
-        _attack_cmd(tmp_path / "straight", 4), check=True, env=env, capture_output=True, timeout=600
+        _attack_cmd(tmp_path / "straight", 4, extra=optimizer),
+        check=True,
+        env=env,
+        capture_output=True,
+        timeout=600,
     )
     # Kill the second run with SIGKILL as soon as its second checkpoint exists.
     proc = subprocess.Popen(
-        _attack_cmd(tmp_path / "killed", 4), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+        _attack_cmd(tmp_path / "killed", 4, extra=optimizer),
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
     )
     latest = tmp_path / "killed" / "checkpoints" / "latest"
     deadline = time.time() + 300
@@ -304,14 +320,32 @@ def test_cli_attack_killed_then_resumed_gives_the_uninterrupted_patch(tmp_path):
     proc.wait()
     assert latest.read_text().strip() in ("000002", "000003")  # killed mid-run, not after it
     done = subprocess.run(
-        _attack_cmd(tmp_path / "killed", 4, resume=True), env=env, capture_output=True, text=True, timeout=600
+        _attack_cmd(tmp_path / "killed", 4, resume=True, extra=optimizer),
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
     )
     assert done.returncode == 0, done.stderr[-2000:]
     a, b = Patch.load(tmp_path / "straight" / "patch"), Patch.load(tmp_path / "killed" / "patch")
     np.testing.assert_array_equal(a.texture, b.texture)
+    assert not np.all(a.texture == a.texture.flat[0])  # it moved: not a trivially equal grey
+    assert _without_elapsed(read_log(tmp_path / "killed" / "log.jsonl")) == _without_elapsed(
+        read_log(tmp_path / "straight" / "log.jsonl")
+    )
     assert [r["iteration"] for r in read_log(tmp_path / "killed" / "log.jsonl")] == [0, 1, 2, 3]
+    name = "cmaes" if optimizer else "spsa"
+    assert (
+        json.loads((tmp_path / "killed" / "checkpoints" / "000004" / "state.json").read_text())["optimizer"]
+        == name
+    )
+    # The patch's metrics.json is the evaluation's (format, intervals), and a patch repo reads it.
     metrics = json.loads((tmp_path / "killed" / "patch" / "metrics.json").read_text())
-    assert metrics["rows"][0]["victim"] == "expert"
+    assert metrics["format"] == "lerobot-uao-eval" and metrics["rows"][0]["victim"] == "expert"
+    assert metrics["rows"][0]["condition"] == "patch" and metrics["rows"][0]["delta_sr_ci"] is not None
+    from lerobot_uao.hub import read_metrics
+
+    assert read_metrics(tmp_path / "killed" / "patch" / "metrics.json")[0]["task"] == "transfer_cube"
 
 
 def test_cli_attack_bad_input_is_one_line(tmp_path, capsys):
@@ -380,3 +414,31 @@ def test_init_texture_of_another_size_is_refused(tmp_path):
         UAOAttack(
             [red_blob_target()], tmp_path, texture_hw=(4, 4), init_texture=np.zeros((2, 2, 3), np.float32)
         )
+
+
+def test_pre_seam_flags_parse_to_the_seam_config(capsys):
+    """`--attack.c0=`, `--attack.optimizer=adam` (SPSA's fields before the seam) give the config the new
+    spellings give, with a note; `--attack.optimizer=cmaes` is the type; an unknown name lists the known."""
+    import draccus
+
+    from lerobot_uao.attack.cmaes import CMAESConfig
+    from lerobot_uao.scripts.attack import AttackPipelineConfig, expand_attack_shorthand
+
+    def parse(flags):
+        return draccus.parse(
+            AttackPipelineConfig, args=["--victim.name=expert", *expand_attack_shorthand(flags)]
+        )
+
+    old = parse(["--attack.c0=0.3", "--attack.optimizer=adam", "--attack.lr=0.1", "--attack.iterations=7"])
+    assert "is now spelled `--attack.optimizer.c0`" in capsys.readouterr().err
+    new = parse(
+        ["--attack.optimizer.c0=0.3", "--attack.optimizer.update_rule=adam", "--attack.optimizer.lr=0.1"]
+    )
+    assert old.attack.optimizer == new.attack.optimizer == SPSAConfig(c0=0.3, update_rule="adam", lr=0.1)
+    assert old.attack.iterations == 7 and old.record()["attack"]["optimizer"]["type"] == "spsa"
+    cma = parse(["--attack.optimizer=cmaes", "--attack.optimizer.sigma0=0.1"]).attack.optimizer
+    assert cma == CMAESConfig(sigma0=0.1)
+    with pytest.raises(
+        ValueError, match=r"`--attack.optimizer` 'nelder' is not known\. Available: \[.*'cmaes'.*'spsa'"
+    ):
+        expand_attack_shorthand(["--attack.optimizer=nelder"])

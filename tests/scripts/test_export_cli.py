@@ -143,7 +143,7 @@ def test_existing_dataset_needs_resume_or_overwrite(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "condition='clean' there, 'both' now" in err and "\n" not in err.strip()
     assert export(root, "--eval.n_episodes=1", "--condition=both", "--overwrite=true") == 0
-    assert [c for _, c, *_ in summary(root)] == ["clean", "adversarial"]
+    assert [c for _, c, *_ in summary(root)] == ["clean", "patch"]
 
 
 def test_adversarial_episodes_name_the_hub_patch_and_its_revision(tmp_path, monkeypatch):
@@ -216,7 +216,7 @@ def test_push_to_hub_uses_lerobots_push(tmp_path, capsys, monkeypatch):
 def test_resume_or_overwrite_of_a_missing_root_starts_afresh(tmp_path, flag):
     root = tmp_path / "new" / "ds"
     assert export(root, "--eval.n_episodes=1", "--condition=adversarial", flag) == 0
-    assert [c for _, c, *_ in summary(root)] == ["adversarial"]
+    assert [c for _, c, *_ in summary(root)] == ["patch"]  # the old spelling of the flag still works
 
 
 @pytest.mark.slow

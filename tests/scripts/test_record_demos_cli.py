@@ -171,5 +171,5 @@ def test_stock_lerobot_train_starts_from_the_demos(demos, tmp_path):
     assert rc == 0
     assert [(r["uao/condition"], r["uao/victim"]) for r in ex.read_episodes(root)] == [
         ("clean", str(ckpt)),
-        ("adversarial", str(ckpt)),
+        ("patch", str(ckpt)),
     ]
