@@ -103,7 +103,7 @@ def to_markdown(lines: list[dict]) -> str:
         return f"{100 * x:.0f}"
 
     out = [
-        "| Variant | Mode | Seeds | Final texture (mean RGB) | Clean SR (%) | Sphere SR (%) | ΔSR (pp) | TD (m) |",
+        "| Variant | Mode | Seeds | Final texture (mean RGB) | Clean SR (%) | Sphere SR (%) | ΔSR (pp) | TD |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for ln in lines:
