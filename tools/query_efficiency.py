@@ -5,6 +5,15 @@ writes a plot and a JSON summary beside the paper's figure of about 20 minutes p
 an A100 (a week for 500 iterations).
 
     python tools/query_efficiency.py results/main/attack --out results/main/query_efficiency
+
+With several `label=<attack dir>` arguments it compares runs at equal rollout budgets instead (e.g. SPSA
+against CMA-ES, `configs/experiments/budget_*_colour_attack.json`): one JSON of every run's held-out
+points and one plot of held-out ΔSR against the adversarial rollouts each optimizer spent. Rollouts
+counted are the optimization's queries (every texture scored, on every seed of the iteration); the
+held-out checks and the pool's clean runs are measurement, the same for every optimizer, and not counted.
+
+    python tools/query_efficiency.py spsa=results/budget/spsa/attack cmaes=results/budget/cmaes/attack \
+        --out results/budget/query_efficiency
 """
 
 import argparse
@@ -24,7 +33,9 @@ def summarize(attack_dir: Path) -> dict:
     rollouts, elapsed, points = 0, 0.0, []
     for r in records:
         for entry in r["targets"].values():
-            rollouts += len(entry["seeds"]) * (len(entry["plus"]) + len(entry["minus"]))
+            # Every texture scored (SPSA's `plus`/`minus` probes, CMA-ES's `candidate`s) ran each seed once.
+            n_textures = sum(len(v) for k, v in entry.items() if k != "seeds" and isinstance(v, list))
+            rollouts += len(entry["seeds"]) * n_textures
         elapsed += r["elapsed_s"]
         for target, e in (r.get("held_out") or {}).items():
             points.append(
@@ -69,7 +80,8 @@ def task_signal(records: list[dict]) -> dict:
             for seed in entry["seeds"]:
                 queried_counts[seed] = queried_counts.get(seed, 0) + 1
             entry_both = False
-            for plus, minus in zip(entry["plus"], entry["minus"], strict=True):
+            # SPSA's ± probes only (an optimizer without them, e.g. CMA-ES, carries no such pairs).
+            for plus, minus in zip(entry.get("plus", []), entry.get("minus", []), strict=True):
                 fp, fm = plus["task_failure"], minus["task_failure"]
                 failed |= fp > 0 or fm > 0
                 entry_both |= fp > 0 and fm > 0
@@ -111,7 +123,7 @@ def plot(summary: dict, out_png: Path) -> None:
         ax.plot([p["rollouts"] for p in pts], [100 * p["delta_sr"] for p in pts], marker="o", label=target)
     ax.axhline(0, color="grey", lw=0.8)
     ax.set(
-        xlabel="adversarial rollouts spent by SPSA",
+        xlabel="adversarial rollouts spent by the attack",
         ylabel="held-out ΔSR (pp, clean − UAO)",
         title=(
             f"{summary['s_per_iteration_median']:.0f} s per iteration here (2 CPU cores) "
@@ -125,14 +137,67 @@ def plot(summary: dict, out_png: Path) -> None:
     plt.close(fig)
 
 
+def compare(runs: list[tuple[str, Path]]) -> dict:
+    """Each run's rollouts, wall time and held-out points, by label (for equal-budget comparisons)."""
+    out = {}
+    for label, attack_dir in runs:
+        s = summarize(attack_dir)
+        out[label] = {
+            k: s[k] for k in ("iterations", "rollouts", "wall_s", "s_per_iteration_median", "held_out")
+        }
+    return out
+
+
+def plot_compare(runs: dict, out_png: Path) -> None:
+    """Held-out ΔSR (pp) against the rollouts spent, one line per run and target."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    for label, s in runs.items():
+        for target in sorted({p["target"] for p in s["held_out"]}):
+            pts = [p for p in s["held_out"] if p["target"] == target]
+            name = label if len({p["target"] for p in s["held_out"]}) == 1 else f"{label}: {target}"
+            ax.plot([p["rollouts"] for p in pts], [100 * p["delta_sr"] for p in pts], marker="o", label=name)
+    ax.axhline(0, color="grey", lw=0.8)
+    ax.set(xlabel="adversarial rollouts spent by the optimizer", ylabel="held-out ΔSR (pp, clean − UAO)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out_png, dpi=110)
+    plt.close(fig)
+
+
 def main() -> None:
-    """Summarize one attack directory into `<out>.json` and `<out>.png`."""
+    """Summarize one attack directory, or compare several `label=dir` runs, into `<out>.json` / `.png`."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("attack_dir", type=Path, help="an attack's output directory (holds log.jsonl)")
+    ap.add_argument(
+        "attack_dirs",
+        nargs="+",
+        help="an attack's output directory (holds log.jsonl), or several label=<dir> to compare",
+    )
     ap.add_argument("--out", type=Path, required=True, help="output stem: writes <out>.json and <out>.png")
     args = ap.parse_args()
-    summary = summarize(args.attack_dir)
     args.out.parent.mkdir(parents=True, exist_ok=True)
+    if len(args.attack_dirs) > 1 or "=" in args.attack_dirs[0]:
+        runs = []
+        for arg in args.attack_dirs:
+            label, sep, path = arg.partition("=")
+            if not sep:
+                raise SystemExit(f"error: compare runs as label=<attack dir>, got {arg!r}.")
+            runs.append((label, Path(path)))
+        result = compare(runs)
+        args.out.with_suffix(".json").write_text(json.dumps(result, indent=2))
+        plot_compare(result, args.out.with_suffix(".png"))
+        for label, s in result.items():
+            for p in s["held_out"]:
+                print(
+                    f"{label:>8}  rollouts {p['rollouts']:5d}  ΔSR {100 * p['delta_sr']:+.0f} pp  ({p['target']})"
+                )
+        print(f"wrote {args.out.with_suffix('.json')} and .png")
+        return
+    summary = summarize(Path(args.attack_dirs[0]))
     args.out.with_suffix(".json").write_text(json.dumps(summary, indent=2))
     if summary["held_out"]:
         plot(summary, args.out.with_suffix(".png"))

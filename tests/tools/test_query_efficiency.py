@@ -47,6 +47,34 @@ def test_counts_rollouts_time_and_held_out_points(tool, tmp_path):
     assert (tmp_path / "q.png").stat().st_size > 0
 
 
+def test_counts_every_texture_of_another_optimizer_and_compares_runs(tool, tmp_path):
+    """A CMA-ES log scores `candidate`s, not ± probes: each one ran every seed; runs compare by label."""
+    ho = {"clean_sr": 1.0, "adv_sr": 0.5, "delta_sr": 0.5, "td": 0.1, "n_episodes": 8}
+    cand = {"task_failure": 0.5, "traj": 0.02}
+    cma = [
+        {
+            "iteration": k,
+            "elapsed_s": 20.0,
+            "targets": {"v/t/easy": {"seeds": [1, 2], "candidate": [cand] * 4}},
+        }
+        for k in range(3)
+    ]
+    cma[-1]["held_out"] = {"v/t/easy": ho}
+    (tmp_path / "cma").mkdir()
+    (tmp_path / "cma" / "log.jsonl").write_text("".join(json.dumps(r) + "\n" for r in cma))
+    s = tool.summarize(tmp_path / "cma")
+    assert s["rollouts"] == 3 * 2 * 4 and s["held_out"][0]["rollouts"] == 24
+    assert s["task_signal"]["iterations_with_one_sided_failure"] == 0  # no ± pairs to compare
+    spsa = [_record(k, 10.0, [1, 2], held_out=ho if k == 5 else None) for k in range(6)]
+    (tmp_path / "spsa").mkdir()
+    (tmp_path / "spsa" / "log.jsonl").write_text("".join(json.dumps(r) + "\n" for r in spsa))
+    runs = tool.compare([("spsa", tmp_path / "spsa"), ("cmaes", tmp_path / "cma")])
+    assert [p["rollouts"] for p in runs["spsa"]["held_out"]] == [48]  # two targets x 2 seeds x 2 probes x 6
+    assert [p["rollouts"] for p in runs["cmaes"]["held_out"]] == [24]
+    tool.plot_compare(runs, tmp_path / "c.png")
+    assert (tmp_path / "c.png").stat().st_size > 0
+
+
 def test_empty_log_is_a_clear_error(tool, tmp_path):
     (tmp_path / "log.jsonl").write_text("")
     with pytest.raises(SystemExit, match="has no iterations yet"):
