@@ -82,11 +82,10 @@ def new_attack(args, victim, make_backend, out: Path) -> UAOAttack:
         make_backend(env_cfg(args, False), 1, False),
         make_backend(env_cfg(args, True), 1, False),
     )
-    spsa = SPSAConfig(iterations=args.repeats + 1, seed=0)
     query = QueryConfig(
         seed_pool_size=args.seeds_per_query, seeds_per_query=args.seeds_per_query, eval_every=0
     )
-    attack = UAOAttack([target], out, spsa=spsa, query=query)
+    attack = UAOAttack([target], out, optimizer=SPSAConfig(), iterations=args.repeats + 1, seed=0, query=query)
     attack.prepare()
     attack.step()  # warm-up: builds the sphere envs
     return attack
