@@ -161,6 +161,7 @@ def real_spherical_harmonics(degree: int, theta: np.ndarray, phi: np.ndarray) ->
             else:
                 real = y.real
             out.append(math.sqrt(4.0 * math.pi) * real)  # mean square over the sphere: 1
+    out[0] = np.ones_like(out[0])  # Y_00 is the constant 1 exactly (sqrt(4π) · 1/sqrt(4π) rounds)
     return np.stack(out, axis=-1)
 
 
