@@ -85,7 +85,9 @@ def new_attack(args, victim, make_backend, out: Path) -> UAOAttack:
     query = QueryConfig(
         seed_pool_size=args.seeds_per_query, seeds_per_query=args.seeds_per_query, eval_every=0
     )
-    attack = UAOAttack([target], out, optimizer=SPSAConfig(), iterations=args.repeats + 1, seed=0, query=query)
+    attack = UAOAttack(
+        [target], out, optimizer=SPSAConfig(), iterations=args.repeats + 1, seed=0, query=query
+    )
     attack.prepare()
     attack.step()  # warm-up: builds the sphere envs
     return attack
