@@ -92,7 +92,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from lerobot_uao.metrics import CLEAN, LEGACY_CONDITIONS, PATCH, canonical_condition, trajectory_discrepancy
+from lerobot_uao.metrics import CLEAN, PATCH, canonical_condition, trajectory_discrepancy
 
 if TYPE_CHECKING:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -956,7 +956,7 @@ def export_rollouts(
     Returns:
         What was added.
     """
-    backends = {LEGACY_CONDITIONS.get(c, c): b for c, b in backends.items()}  # `adversarial` -> `patch`
+    backends = {PATCH if c == "adversarial" else c: b for c, b in backends.items()}  # the old name
     conditions = [c for c in CONDITIONS if c in backends]
     unknown = sorted(set(backends) - set(CONDITIONS))
     if unknown or not conditions:
