@@ -82,7 +82,8 @@ class QueryConfig:
     # Optimization seeds: seed_pool_start, ..., seed_pool_start + seed_pool_size - 1.
     seed_pool_start: int = 0
     seed_pool_size: int = 16
-    # Seeds per query, drawn per iteration from the pool's clean successes (the same for every texture of the iteration: common random numbers).
+    # Seeds per query, drawn per iteration from the pool's clean successes (the same for every texture of
+    # the iteration: common random numbers).
     seeds_per_query: int = 4
     # Evaluate the current patch on held-out seeds every this many iterations (0: only at the end).
     eval_every: int = 25
