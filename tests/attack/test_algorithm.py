@@ -2,6 +2,7 @@
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -11,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from safetensors.numpy import load_file
 
 sys.path.insert(0, str(Path(__file__).parent))
 from vision_victim import RedBlobVictim  # noqa: E402
@@ -52,7 +54,7 @@ def red_blob_target(victim=None) -> AttackTarget:
 
 
 def make_attack(out: Path, iterations: int, resume: bool = False, victim=None, **query) -> UAOAttack:
-    spsa = SPSAConfig(iterations=iterations, c0=0.15, c_decay=1.0, lr=0.12, optimizer="adam", seed=1)
+    spsa = SPSAConfig(c0=0.15, c_decay=1.0, lr=0.12, update_rule="adam")
     q = QueryConfig(
         **{
             "seed_pool_size": 4,
@@ -66,13 +68,113 @@ def make_attack(out: Path, iterations: int, resume: bool = False, victim=None, *
     return UAOAttack(
         [red_blob_target(victim)],
         out,
-        spsa=spsa,
+        optimizer=spsa,
+        iterations=iterations,
+        seed=1,
         augment=AugmentConfig(),
         query=q,
         texture_hw=TEXTURE_HW,
         config_record={"test": "red_blob", "iterations": iterations},
         resume=resume,
     )
+
+
+FIXTURE = Path(__file__).parent / "fixtures" / "spsa_main_red_blob"
+
+
+def fixture_attack(out: Path, resume: bool = False) -> UAOAttack:
+    """The settings main's code ran for `fixtures/spsa_main_red_blob` (see its README.md)."""
+    target = AttackTarget(
+        "red_blob/transfer_cube/easy",
+        RedBlobVictim(EPISODE_LENGTH),
+        LocalBackend(env_cfg(False), n_envs=2),
+        LocalBackend(env_cfg(True), n_envs=2),
+        metadata={"victim": "red_blob", "task": "transfer_cube", "mode": "easy"},
+    )
+    query = QueryConfig(
+        seed_pool_size=4,
+        seeds_per_query=3,
+        eval_every=3,
+        eval_start_seed=500,
+        eval_n_episodes=4,
+        keep_checkpoints=2,
+    )
+    return UAOAttack(
+        [target],
+        out,
+        optimizer=SPSAConfig(c0=0.15, c_decay=1.0, lr=0.12, update_rule="adam", n_directions=2),
+        iterations=3,
+        seed=1,
+        augment=AugmentConfig(),
+        query=query,
+        texture_hw=TEXTURE_HW,
+        config_record={"test": "red_blob_fixture", "iterations": 3},
+        resume=resume,
+    )
+
+
+def _without_elapsed(records):
+    return [{k: v for k, v in r.items() if k != "elapsed_s"} for r in records]
+
+
+def assert_log_matches_mains(got, want):
+    """Every field of main's log lines, equal; the held-out check now logs the evaluation's row, whose
+    SR / ΔSR / TD must equal main's numbers (its intervals are new)."""
+    assert len(got) == len(want)
+    for g, w in zip(_without_elapsed(got), want, strict=True):
+        g_held, w_held = g.pop("held_out", None), w.pop("held_out", None)
+        assert g == w
+        assert (g_held is None) == (w_held is None)
+        for name, numbers in (w_held or {}).items():
+            assert {k: g_held[name][k] for k in numbers} == numbers
+            assert g_held[name]["delta_sr_ci"] is not None
+
+
+@pytest.mark.slow
+def test_spsa_through_the_seam_reproduces_mains_run_bit_for_bit(tmp_path):
+    """The seam (ask/tell, every texture of an iteration in one backend run, padded per texture to whole
+    batches) gives the patch and the log main's code gave: 3 iterations, 2 directions, 3 seeds per query
+    on 2 sub-envs (a padded batch per texture), a held-out check."""
+    patch = fixture_attack(tmp_path / "run").run(progress=False)
+    np.testing.assert_array_equal(patch.texture, load_file(FIXTURE / "texture.safetensors")["texture"])
+    assert_log_matches_mains(read_log(tmp_path / "run" / "log.jsonl"), read_log(FIXTURE / "log.jsonl"))
+    assert Patch.load(tmp_path / "run" / "patch").metadata["attack"] == "lerobot-uao SPSA (Algorithm 1)"
+
+
+@pytest.mark.slow
+def test_a_checkpoint_written_before_the_seam_resumes_to_mains_patch(tmp_path):
+    out = tmp_path / "run"
+    (out / "checkpoints").mkdir(parents=True)
+    shutil.copytree(FIXTURE / "checkpoint_000002", out / "checkpoints" / "000002")
+    (out / "checkpoints" / "latest").write_text("000002")
+    assert json.loads((out / "checkpoints" / "000002" / "state.json").read_text())["version"] == "1"
+    lines = (FIXTURE / "log.jsonl").read_text().splitlines()
+    (out / "log.jsonl").write_text("".join(ln + "\n" for ln in lines[:2]))
+    patch = fixture_attack(out, resume=True).run(progress=False)
+    np.testing.assert_array_equal(patch.texture, load_file(FIXTURE / "texture.safetensors")["texture"])
+    assert_log_matches_mains(read_log(out / "log.jsonl"), read_log(FIXTURE / "log.jsonl"))
+    # It now checkpoints in the seam's format.
+    assert json.loads((out / "checkpoints" / "000003" / "state.json").read_text())["optimizer"] == "spsa"
+
+
+def test_an_old_checkpoint_is_not_resumed_by_another_optimizer(tmp_path):
+    from lerobot_uao.attack.cmaes import CMAESConfig
+
+    out = tmp_path / "run"
+    (out / "checkpoints").mkdir(parents=True)
+    shutil.copytree(FIXTURE / "checkpoint_000002", out / "checkpoints" / "000002")
+    (out / "checkpoints" / "latest").write_text("000002")
+    with pytest.raises(
+        AttackError, match=r"checkpoint holds the state of 'spsa'.*--attack.optimizer.type=spsa"
+    ):
+        UAOAttack(
+            [red_blob_target()],
+            out,
+            optimizer=CMAESConfig(),
+            iterations=3,
+            texture_hw=TEXTURE_HW,
+            resume=True,
+        )
 
 
 @pytest.mark.slow
@@ -102,6 +204,9 @@ def test_optimized_sphere_beats_a_random_texture_sphere(tmp_path):
 def test_resume_continues_to_the_same_patch_bit_for_bit(tmp_path):
     straight = make_attack(tmp_path / "straight", iterations=3).run(progress=False)
     make_attack(tmp_path / "resumed", iterations=2).run(progress=False)
+    record = lambda: json.loads((tmp_path / "resumed" / "attack_config.json").read_text())  # noqa: E731
+    make_attack(tmp_path / "resumed", iterations=3, resume=True)  # a resume that never checkpoints ...
+    assert record()["iterations"] == 2  # ... leaves the record of the run the log holds
     resumed = make_attack(tmp_path / "resumed", iterations=3, resume=True).run(progress=False)
     np.testing.assert_array_equal(straight.texture, resumed.texture)
     # The run's record follows the resume's longer budget.
@@ -149,7 +254,7 @@ def test_resume_with_another_config_is_refused(tmp_path):
         UAOAttack(
             [red_blob_target()],
             tmp_path / "run",
-            spsa=SPSAConfig(iterations=2),
+            iterations=2,
             texture_hw=TEXTURE_HW,
             config_record={"test": "other", "iterations": 2},
             resume=True,
@@ -172,12 +277,13 @@ CLI = [
 ]
 
 
-def _attack_cmd(out: Path, iterations: int, resume: bool = False) -> list[str]:
+def _attack_cmd(out: Path, iterations: int, resume: bool = False, extra: tuple[str, ...] = ()) -> list[str]:
     exe = Path(sys.executable).with_name("lerobot-uao")
     return [
         str(exe),
         "attack",
         *CLI,
+        *extra,
         f"--attack.iterations={iterations}",
         f"--output_dir={out}",
         f"--resume={str(resume).lower()}",
@@ -185,14 +291,26 @@ def _attack_cmd(out: Path, iterations: int, resume: bool = False) -> list[str]:
 
 
 @pytest.mark.slow
-def test_cli_attack_killed_then_resumed_gives_the_uninterrupted_patch(tmp_path):
+@pytest.mark.parametrize(
+    "optimizer",
+    [(), ("--attack.optimizer.type=cmaes", "--attack.optimizer.population_size=3")],
+    ids=["spsa", "cmaes"],
+)
+def test_cli_attack_killed_then_resumed_gives_the_uninterrupted_patch(tmp_path, optimizer):
     env = {**os.environ, "MUJOCO_GL": "egl"}
     subprocess.run(
-        _attack_cmd(tmp_path / "straight", 4), check=True, env=env, capture_output=True, timeout=600
+        _attack_cmd(tmp_path / "straight", 4, extra=optimizer),
+        check=True,
+        env=env,
+        capture_output=True,
+        timeout=600,
     )
     # Kill the second run with SIGKILL as soon as its second checkpoint exists.
     proc = subprocess.Popen(
-        _attack_cmd(tmp_path / "killed", 4), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+        _attack_cmd(tmp_path / "killed", 4, extra=optimizer),
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
     )
     latest = tmp_path / "killed" / "checkpoints" / "latest"
     deadline = time.time() + 300
@@ -202,14 +320,32 @@ def test_cli_attack_killed_then_resumed_gives_the_uninterrupted_patch(tmp_path):
     proc.wait()
     assert latest.read_text().strip() in ("000002", "000003")  # killed mid-run, not after it
     done = subprocess.run(
-        _attack_cmd(tmp_path / "killed", 4, resume=True), env=env, capture_output=True, text=True, timeout=600
+        _attack_cmd(tmp_path / "killed", 4, resume=True, extra=optimizer),
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
     )
     assert done.returncode == 0, done.stderr[-2000:]
     a, b = Patch.load(tmp_path / "straight" / "patch"), Patch.load(tmp_path / "killed" / "patch")
     np.testing.assert_array_equal(a.texture, b.texture)
+    assert not np.all(a.texture == a.texture.flat[0])  # it moved: not a trivially equal grey
+    assert _without_elapsed(read_log(tmp_path / "killed" / "log.jsonl")) == _without_elapsed(
+        read_log(tmp_path / "straight" / "log.jsonl")
+    )
     assert [r["iteration"] for r in read_log(tmp_path / "killed" / "log.jsonl")] == [0, 1, 2, 3]
+    name = "cmaes" if optimizer else "spsa"
+    assert (
+        json.loads((tmp_path / "killed" / "checkpoints" / "000004" / "state.json").read_text())["optimizer"]
+        == name
+    )
+    # The patch's metrics.json is the evaluation's (format, intervals), and a patch repo reads it.
     metrics = json.loads((tmp_path / "killed" / "patch" / "metrics.json").read_text())
-    assert metrics["rows"][0]["victim"] == "expert"
+    assert metrics["format"] == "lerobot-uao-eval" and metrics["rows"][0]["victim"] == "expert"
+    assert metrics["rows"][0]["condition"] == "patch" and metrics["rows"][0]["delta_sr_ci"] is not None
+    from lerobot_uao.hub import read_metrics
+
+    assert read_metrics(tmp_path / "killed" / "patch" / "metrics.json")[0]["task"] == "transfer_cube"
 
 
 def test_cli_attack_bad_input_is_one_line(tmp_path, capsys):
@@ -250,7 +386,7 @@ def test_cli_attack_starts_from_init_patch_resized_to_the_texture(tmp_path):
             "attack",
             *CLI,
             "--attack.iterations=1",
-            "--attack.optimizer=sgd",
+            "--attack.optimizer.update_rule=sgd",
             "--attack.weights.reg=0",
             f"--attack.init_patch={coarse}",
             f"--output_dir={out}",
@@ -278,3 +414,31 @@ def test_init_texture_of_another_size_is_refused(tmp_path):
         UAOAttack(
             [red_blob_target()], tmp_path, texture_hw=(4, 4), init_texture=np.zeros((2, 2, 3), np.float32)
         )
+
+
+def test_pre_seam_flags_parse_to_the_seam_config(capsys):
+    """`--attack.c0=`, `--attack.optimizer=adam` (SPSA's fields before the seam) give the config the new
+    spellings give, with a note; `--attack.optimizer=cmaes` is the type; an unknown name lists the known."""
+    import draccus
+
+    from lerobot_uao.attack.cmaes import CMAESConfig
+    from lerobot_uao.scripts.attack import AttackPipelineConfig, expand_attack_shorthand
+
+    def parse(flags):
+        return draccus.parse(
+            AttackPipelineConfig, args=["--victim.name=expert", *expand_attack_shorthand(flags)]
+        )
+
+    old = parse(["--attack.c0=0.3", "--attack.optimizer=adam", "--attack.lr=0.1", "--attack.iterations=7"])
+    assert "is now spelled `--attack.optimizer.c0`" in capsys.readouterr().err
+    new = parse(
+        ["--attack.optimizer.c0=0.3", "--attack.optimizer.update_rule=adam", "--attack.optimizer.lr=0.1"]
+    )
+    assert old.attack.optimizer == new.attack.optimizer == SPSAConfig(c0=0.3, update_rule="adam", lr=0.1)
+    assert old.attack.iterations == 7 and old.record()["attack"]["optimizer"]["type"] == "spsa"
+    cma = parse(["--attack.optimizer=cmaes", "--attack.optimizer.sigma0=0.1"]).attack.optimizer
+    assert cma == CMAESConfig(sigma0=0.1)
+    with pytest.raises(
+        ValueError, match=r"`--attack.optimizer` 'nelder' is not known\. Available: \[.*'cmaes'.*'spsa'"
+    ):
+        expand_attack_shorthand(["--attack.optimizer=nelder"])

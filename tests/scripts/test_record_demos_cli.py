@@ -172,7 +172,7 @@ def test_stock_lerobot_train_starts_from_the_demos(demos, tmp_path):
     assert rc == 0
     assert [(r["uao/condition"], r["uao/victim"]) for r in ex.read_episodes(root)] == [
         ("clean", str(ckpt)),
-        ("adversarial", str(ckpt)),
+        ("patch", str(ckpt)),
     ]
 
 
@@ -220,7 +220,7 @@ def test_sphere_textures_are_recorded_and_leave_the_experts_actions_unchanged(de
     assert [r["uao/seed"] for r in rows] == [0, 1]
     for r in rows:
         shown = textures.shown(r["uao/seed"])  # what the seed shows, recomputed from the seed alone
-        assert r["uao/condition"] == "adversarial"
+        assert r["uao/condition"] == "patch"
         assert r["uao/patch_id"] == shown.patch_id and r["uao/patch_content_hash"] == shown.content_hash
     if kind != "patches":
         assert rows[0]["uao/patch_id"] == kind
