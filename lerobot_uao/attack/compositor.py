@@ -291,7 +291,7 @@ def composite(
     textures: torch.Tensor,
     maps: Sequence[SphereMaps],
     texture_of_map: Sequence[int] | torch.Tensor | None = None,
-    round_output: bool = True,
+    quantize: bool = True,
 ) -> torch.Tensor:
     """MuJoCo's images of the sphere for given textures, differentiable in the textures.
 
@@ -301,7 +301,9 @@ def composite(
         maps: The ``M`` (state, camera) maps to draw, all with the same image size.
         texture_of_map: ``(M,)`` which texture each map shows (default: ``N == M``, map ``i`` shows
             texture ``i``; or ``N == 1``, every map shows it).
-        round_output: Round pixels to 8-bit levels (straight-through), as the framebuffer does.
+        quantize: Round as MuJoCo does, straight-through: the texture to 8 bits (`set_texture`), the
+            mipmap levels (the GL's rule) and the pixels (the framebuffer). False: the same map without
+            any rounding (smooth; what the straight-through gradient is the gradient of).
 
     Returns:
         ``(M, H, W, 3)`` float images in ``[0, 1]``: the maps' base renders with the sphere's pixels
@@ -360,7 +362,11 @@ def composite(
         )
 
     device, dtype = textures.device, textures.dtype
-    pyramid = mip_pyramid(quantize_texture(textures), rules.pop())  # (N, n_texels, 3), 8-bit units
+    rule = rules.pop()
+    if quantize:
+        pyramid = mip_pyramid(quantize_texture(textures), rule)  # (N, n_texels, 3), 8-bit units
+    else:
+        pyramid = mip_pyramid(textures * 255.0, "mean")
     h_img, w_img = image_hw
     # One flat list of sphere pixels over all maps.
     counts = [m.n_pixels for m in maps]
@@ -384,7 +390,7 @@ def composite(
     texels = pyramid[tex_of_pixel[:, None], taps]  # (P, K, 3)
     filtered = (texels * weights[..., None]).sum(1) / 255.0  # (P, 3) in [0, 1]
     colour = torch.clamp(gain * filtered + offset, 0.0, 1.0)
-    if round_output:
+    if quantize:
         colour = _st_round(colour * 255.0) / 255.0
     base = torch.from_numpy(np.stack([m.base_image for m in maps])).to(device, dtype) / 255.0
     flat_index = torch.from_numpy(np.concatenate([m.pixel_index for m in maps])).to(device)
@@ -522,9 +528,16 @@ class MapBuilder:
     Args:
         env: The `AlohaUAOEnv` (unwrapped) whose scene to probe.
         fit_mip_rule: Match the GL's mipmap rounding once against a random texture (else "mean").
+        level_probe_rotations: Renders per mipmap level, each with the level in another colour
+            channel (1 to 3); more average the 8-bit noise of the measured level shares down.
     """
 
-    def __init__(self, env: Any, fit_mip_rule: bool = True):
+    def __init__(self, env: Any, fit_mip_rule: bool = True, level_probe_rotations: int = 1):
+        if level_probe_rotations not in (1, 2, 3):
+            raise CompositorError(
+                f"`level_probe_rotations` must be 1, 2 or 3, got {level_probe_rotations!r}."
+            )
+        self.level_probe_rotations = int(level_probe_rotations)
         self.env = env
         self.model = env.model
         self.renderer = MultiCameraRenderer(
@@ -634,7 +647,7 @@ class MapBuilder:
             weights = np.zeros((pixel_index.size, self.n_levels))
             norm = np.zeros((pixel_index.size, self.n_levels))
             n_groups = math.ceil(self.n_levels / 3)
-            for rot in range(3):
+            for rot in range(self.level_probe_rotations if self.n_levels > 1 else 0):
                 for group in range(n_groups):
 
                     def colour(lv: int, group: int = group, rot: int = rot) -> tuple[int, int, int]:
