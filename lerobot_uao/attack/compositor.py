@@ -541,7 +541,7 @@ class MapBuilder:
         self.env = env
         self.model = env.model
         self.renderer = MultiCameraRenderer(
-            env.model, env.cameras, env.observation_height, env.observation_width, env._renderer.quality
+            env.model, env.cameras, env.observation_height, env.observation_width, env.render_quality
         )
         self.quality = self.renderer.quality
         ids = env.ids

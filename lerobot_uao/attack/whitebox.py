@@ -173,7 +173,8 @@ class DifferentiableVictim:
         from lerobot.utils.constants import ACTION, OBS_STATE
 
         batch: dict[str, Any] = {
-            f"{_IMAGES_PREFIX}{cam}": img.permute(0, 3, 1, 2).to(torch.float32) for cam, img in images.items()
+            f"{_IMAGES_PREFIX}{cam}": img.permute(0, 3, 1, 2).to(torch.float32).contiguous()
+            for cam, img in images.items()
         }
         batch[OBS_STATE] = state.to(torch.float32)
         batch["task"] = list(tasks)
@@ -629,11 +630,11 @@ def loss_and_grad(
 
     device = victim.device
     d = torch.tensor(delta, dtype=torch.float32, requires_grad=True)
-    texture = torch.clamp(0.5 + d, 0.0, 1.0)
     dev_sum = 0.0
     n_with_sphere = 0
     for start in range(0, n, batch_size):
         idx = list(range(start, min(n, start + batch_size)))
+        texture = torch.clamp(0.5 + d, 0.0, 1.0)  # per minibatch: each backward frees its graph
         tex_b = augment_texture(texture, shift[idx], contrast[idx], brightness[idx])  # (b, h, w, 3)
         images = {}
         for cam in _policy_cameras(victim, records[idx[0]]):

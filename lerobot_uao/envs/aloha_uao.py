@@ -183,6 +183,7 @@ class AlohaUAOEnv(gym.Env):
         self.obs_type = obs_type
         self.render_mode = render_mode
         self.observation_height, self.observation_width = int(observation_height), int(observation_width)
+        self.render_quality = render_quality
 
         spec = build_spec(
             task,

@@ -133,7 +133,9 @@ def test_occluded_sphere_equals_mujoco_and_gets_no_gradient_through_the_occluder
     assert (outside == 0).all() and np.mean(inside <= 2) >= FAST_WITHIN_2
     texture = torch.from_numpy(tex).requires_grad_(True)
     image = composite(texture[None], [maps])[0]
-    (grad_occ,) = torch.autograd.grad(image[torch.from_numpy(occluded)].sum(), texture, allow_unused=True)
+    (grad_occ,) = torch.autograd.grad(
+        image[torch.from_numpy(occluded)].sum(), texture, allow_unused=True, retain_graph=True
+    )
     assert grad_occ is None or torch.count_nonzero(grad_occ) == 0
     (grad_vis,) = torch.autograd.grad(image[torch.from_numpy(visible)].sum(), texture)
     assert torch.count_nonzero(grad_vis) > 0
@@ -154,9 +156,10 @@ def test_gradient_is_the_finite_difference_of_the_unrounded_map(make_env):
     (g_st,) = torch.autograd.grad(loss(tex, True), tex)  # straight-through, what the attack uses
     (g_smooth,) = torch.autograd.grad(loss(tex, False), tex)
     assert torch.allclose(g_st, g_smooth)
-    # Finite differences on the texels with the largest gradient, and on one never sampled.
+    # Finite differences on the texels with the largest gradient (every texel has one here: the
+    # coarsest mipmap levels average them all), and on a random one.
     flat = g_smooth.abs().reshape(-1)
-    picks = torch.topk(flat, 4).indices.tolist() + [int(torch.nonzero(flat == 0)[0])]
+    picks = torch.topk(flat, 4).indices.tolist() + [int(rng.integers(flat.numel()))]
     for k in picks:
         e = torch.zeros_like(tex).reshape(-1)
         e[k] = 1e-3

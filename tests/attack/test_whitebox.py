@@ -66,7 +66,8 @@ def test_collect_reads_what_the_rollout_engine_reads(setup):
     dv = DifferentiableVictim(victim)
     for r in records:
         chunk = dv.predict_chunk_numpy(r.frames, r.agent_pos, r.task)
-        np.testing.assert_array_equal(chunk[:5], episodes[r.seed - 3].actions[r.step : r.step + 5])
+        executed = episodes[r.seed - 3].actions[r.step : r.step + 5]  # the episode may end first
+        np.testing.assert_array_equal(chunk[: len(executed)], executed)
         # ... and the compositor redraws the frame the victim read from the (augmented) texture.
         maps = r.views[0]["top"]
         drawn = composite(torch.from_numpy(augs[r.seed - 3].apply_to_texture(tex))[None], [maps])[0]
@@ -85,7 +86,8 @@ def test_collect_clean_sees_no_sphere_and_restores(setup):
         np.testing.assert_array_equal(r.frames["top"], episode.frames["top"][r.step])  # no sphere drawn
         np.testing.assert_array_equal(r.agent_pos, episode.states[r.step])
         # The clean chunk is the victim's own on the clean frame.
-        np.testing.assert_array_equal(r.clean_chunk[:5], episode.actions[r.step : r.step + 5])
+        executed = episode.actions[r.step : r.step + 5]
+        np.testing.assert_array_equal(r.clean_chunk[: len(executed)], executed)
     # The stored physics state puts an env back where the victim read the record.
     r = records[-1]
     restore_state(env, r)
@@ -101,17 +103,18 @@ def test_gradient_is_the_finite_difference_through_the_policy(setup):
     delta = np.random.default_rng(2).uniform(-0.3, 0.3, (*env.texture_hw, 3)).astype(np.float32)
     lg = loss_and_grad(delta, records, dv, objective, augment=NO_AUG, quantize=False)
     assert lg.terms["n_records_with_sphere"] == len(records) and lg.terms["deviation"] > 0
-    flat = np.abs(lg.grad).reshape(-1)
-    assert np.count_nonzero(flat) > 0
-    assert np.count_nonzero(flat == 0) > 0.5 * flat.size  # the sphere shows a few texels' footprint
-    h = 2e-3
-    for k in np.argsort(flat)[-3:]:
-        e = np.zeros(delta.size, np.float32)
-        e[k] = h
-        e = e.reshape(delta.shape)
-        up = loss_and_grad(delta + e, records, dv, objective, augment=NO_AUG, quantize=False).loss
-        down = loss_and_grad(delta - e, records, dv, objective, augment=NO_AUG, quantize=False).loss
-        assert (up - down) / (2 * h) == pytest.approx(float(lg.grad.reshape(-1)[k]), rel=0.05)
+    g = lg.grad
+    assert np.isfinite(g).all() and np.abs(g).max() > 0
+    # Directional derivatives (per-texel ones are below float32 noise: a far, small sphere in a random
+    # ACT): along the gradient, and along its red channel only.
+    red = np.zeros_like(g)
+    red[..., 0] = g[..., 0]
+    h = 1e-2
+    for direction in (g, red):
+        u = direction / np.linalg.norm(direction)
+        up = loss_and_grad(delta + h * u, records, dv, objective, augment=NO_AUG, quantize=False).loss
+        down = loss_and_grad(delta - h * u, records, dv, objective, augment=NO_AUG, quantize=False).loss
+        assert (up - down) / (2 * h) == pytest.approx(float(np.sum(g * u)), rel=0.05)
     # Straight-through: the rounded forward has the smooth map's gradient (same draws, same records).
     lg_q = loss_and_grad(delta, records, dv, objective, augment=NO_AUG)
     assert np.corrcoef(lg_q.grad.reshape(-1), lg.grad.reshape(-1))[0, 1] > 0.9
