@@ -451,8 +451,8 @@ def augment_texture(
     Args:
         texture: ``(h, w, 3)`` or ``(N, h, w, 3)`` float texture in ``[0, 1]``.
         shift_cols: ``(N,)`` integer column shifts.
-        contrast: ``(N,)`` contrast factors.
-        brightness: ``(N,)`` brightness offsets.
+        contrast: ``(N,)`` contrast factors (float64 for bit-equality with the numpy version).
+        brightness: ``(N,)`` brightness offsets (float64 likewise).
 
     Returns:
         ``(N, h, w, 3)`` float32.

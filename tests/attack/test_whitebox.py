@@ -97,7 +97,11 @@ def test_collect_clean_sees_no_sphere_and_restores(setup):
 
 def test_gradient_is_the_finite_difference_through_the_policy(setup):
     cfg, victim, env, builder = setup
-    records = collect(victim, env, [6], texture=texture_of(env, 1), builder=builder, max_steps=6)
+    # A large sphere (2.5x: ~29 px at 48x64), so that the loss moves well above float32 noise.
+    big = [Augmentation(scale=2.5)]
+    records = collect(
+        victim, env, [6], texture=texture_of(env, 1), augmentations=big, builder=builder, max_steps=6
+    )
     dv = DifferentiableVictim(victim)
     objective = WhiteboxObjective(reg=0.0)
     delta = np.random.default_rng(2).uniform(-0.3, 0.3, (*env.texture_hw, 3)).astype(np.float32)
@@ -105,16 +109,16 @@ def test_gradient_is_the_finite_difference_through_the_policy(setup):
     assert lg.terms["n_records_with_sphere"] == len(records) and lg.terms["deviation"] > 0
     g = lg.grad
     assert np.isfinite(g).all() and np.abs(g).max() > 0
-    # Directional derivatives (per-texel ones are below float32 noise: a far, small sphere in a random
-    # ACT): along the gradient, and along its red channel only.
+    # Directional derivatives (a single texel moves the loss less than float32 noise): along the
+    # gradient, and along its red channel only.
     red = np.zeros_like(g)
     red[..., 0] = g[..., 0]
-    h = 1e-2
+    h = 2e-2
     for direction in (g, red):
         u = direction / np.linalg.norm(direction)
         up = loss_and_grad(delta + h * u, records, dv, objective, augment=NO_AUG, quantize=False).loss
         down = loss_and_grad(delta - h * u, records, dv, objective, augment=NO_AUG, quantize=False).loss
-        assert (up - down) / (2 * h) == pytest.approx(float(np.sum(g * u)), rel=0.05)
+        assert (up - down) / (2 * h) == pytest.approx(float(np.sum(g * u)), rel=0.03)
     # Straight-through: the rounded forward has the smooth map's gradient (same draws, same records).
     lg_q = loss_and_grad(delta, records, dv, objective, augment=NO_AUG)
     assert np.corrcoef(lg_q.grad.reshape(-1), lg.grad.reshape(-1))[0, 1] > 0.9
@@ -144,8 +148,8 @@ def test_augment_texture_is_apply_to_texture_bit_for_bit():
     ours = augment_texture(
         torch.from_numpy(tex),
         torch.tensor([a.shift_cols for a in augs]),
-        torch.tensor([a.contrast for a in augs]),
-        torch.tensor([a.brightness for a in augs]),
+        torch.tensor([a.contrast for a in augs], dtype=torch.float64),
+        torch.tensor([a.brightness for a in augs], dtype=torch.float64),
     ).numpy()
     for a, o in zip(augs, ours, strict=True):
         np.testing.assert_array_equal(o, a.apply_to_texture(tex))
@@ -159,7 +163,7 @@ def test_reg_loss_torch_is_losses_reg_loss():
         d = torch.from_numpy(delta).requires_grad_(True)
         value = reg_loss_torch(d, gamma, red)
         value.backward()
-        assert float(value) == pytest.approx(reg_loss(delta, gamma, red), rel=1e-12)
+        assert float(value.detach()) == pytest.approx(reg_loss(delta, gamma, red), rel=1e-12)
         assert torch.isfinite(d.grad).all()
 
 
