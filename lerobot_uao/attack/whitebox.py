@@ -62,10 +62,12 @@ at least one level.
 from __future__ import annotations
 
 import inspect
+import json
 import math
 import numbers
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -88,7 +90,9 @@ __all__ = [
     "loss_and_grad",
     "reads_next_observation",
     "reg_loss_torch",
+    "load_records",
     "restore_state",
+    "save_records",
 ]
 
 _IMAGES_PREFIX = "observation.images."
@@ -356,6 +360,104 @@ def collect(
         if own_builder:
             builder.close()
     return records
+
+
+RECORDS_FORMAT = "lerobot-uao-whitebox-records"
+RECORDS_VERSION = "1"
+
+
+def save_records(records: Sequence[ObservationRecord], directory: str | Path) -> Path:
+    """Write records as ``records.safetensors`` (every array) and ``records.json`` (the rest); no pickle.
+
+    Args:
+        records: From :func:`collect`.
+        directory: Created if missing; the two files are replaced.
+
+    Returns:
+        The directory.
+    """
+    from safetensors.numpy import save_file
+
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    arrays: dict[str, np.ndarray] = {}
+    header: list[dict[str, Any]] = []
+    for i, r in enumerate(records):
+        arrays[f"{i}/agent_pos"] = np.asarray(r.agent_pos)
+        arrays[f"{i}/clean_chunk"] = np.asarray(r.clean_chunk)
+        arrays[f"{i}/physics_state"] = np.asarray(r.physics_state)
+        for cam, frame in r.frames.items():
+            arrays[f"{i}/frames/{cam}"] = np.ascontiguousarray(frame)
+        views = []
+        for v, view in enumerate(r.views):
+            views.append({cam: m.header() for cam, m in view.items()})
+            for cam, m in view.items():
+                for name, a in m.arrays().items():
+                    arrays[f"{i}/views/{v}/{cam}/{name}"] = np.ascontiguousarray(a)
+        header.append(
+            {
+                "seed": r.seed,
+                "step": r.step,
+                "condition": r.condition,
+                "task": r.task,
+                "cameras": sorted(r.frames),
+                "views": views,
+                "view_poses": r.view_poses,
+                "metadata": r.metadata,
+            }
+        )
+    save_file(arrays, directory / "records.safetensors")
+    doc = {"format": RECORDS_FORMAT, "version": RECORDS_VERSION, "records": header}
+    (directory / "records.json").write_text(json.dumps(doc, indent=1))
+    return directory
+
+
+def load_records(directory: str | Path) -> list[ObservationRecord]:
+    """Read what :func:`save_records` wrote.
+
+    Raises:
+        WhiteboxError: The directory does not hold records of this format.
+    """
+    from safetensors.numpy import load_file
+
+    directory = Path(directory)
+    meta_path, data_path = directory / "records.json", directory / "records.safetensors"
+    if not meta_path.is_file() or not data_path.is_file():
+        raise WhiteboxError(
+            f"{str(directory)!r} holds no white-box records (records.json, records.safetensors)."
+        )
+    doc = json.loads(meta_path.read_text())
+    if doc.get("format") != RECORDS_FORMAT:
+        raise WhiteboxError(
+            f"{str(meta_path)!r} is not a {RECORDS_FORMAT} file (format {doc.get('format')!r})."
+        )
+    arrays = load_file(data_path)
+    fields = ("pixel_index", "taps", "tap_weights", "gain", "offset", "base_image")
+    out = []
+    for i, h in enumerate(doc["records"]):
+        views = [
+            {
+                cam: SphereMaps.from_parts(mh, {f: arrays[f"{i}/views/{v}/{cam}/{f}"] for f in fields})
+                for cam, mh in view.items()
+            }
+            for v, view in enumerate(h["views"])
+        ]
+        out.append(
+            ObservationRecord(
+                seed=int(h["seed"]),
+                step=int(h["step"]),
+                condition=str(h["condition"]),
+                task=str(h["task"]),
+                agent_pos=arrays[f"{i}/agent_pos"],
+                frames={cam: arrays[f"{i}/frames/{cam}"] for cam in h["cameras"]},
+                views=views,
+                view_poses=list(h["view_poses"]),
+                clean_chunk=arrays[f"{i}/clean_chunk"],
+                physics_state=arrays[f"{i}/physics_state"],
+                metadata=dict(h["metadata"]),
+            )
+        )
+    return out
 
 
 def _record(

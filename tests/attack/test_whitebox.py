@@ -19,9 +19,11 @@ from lerobot_uao.attack.whitebox import (
     WhiteboxObjective,
     augment_texture,
     collect,
+    load_records,
     loss_and_grad,
     reg_loss_torch,
     restore_state,
+    save_records,
 )
 from lerobot_uao.envs.aloha_uao import AlohaUAOEnv
 from lerobot_uao.rollout import LocalBackend
@@ -122,6 +124,19 @@ def test_gradient_is_the_finite_difference_through_the_policy(setup):
     # Straight-through: the rounded forward has the smooth map's gradient (same draws, same records).
     lg_q = loss_and_grad(delta, records, dv, objective, augment=NO_AUG)
     assert np.corrcoef(lg_q.grad.reshape(-1), lg.grad.reshape(-1))[0, 1] > 0.9
+
+
+def test_records_survive_a_round_trip_without_pickle(setup, tmp_path):
+    cfg, victim, env, builder = setup
+    records = collect(victim, env, [9], texture=texture_of(env), n_views=2, builder=builder, max_steps=6)
+    back = load_records(save_records(records, tmp_path / "records"))
+    dv = DifferentiableVictim(victim)
+    delta = np.random.default_rng(3).uniform(-0.1, 0.1, (*env.texture_hw, 3)).astype(np.float32)
+    a = loss_and_grad(delta, records, dv, rng=np.random.default_rng(1))
+    b = loss_and_grad(delta, back, dv, rng=np.random.default_rng(1))
+    assert a.loss == b.loss and np.array_equal(a.grad, b.grad)
+    with pytest.raises(WhiteboxError, match="holds no white-box records"):
+        load_records(tmp_path)
 
 
 def test_records_without_the_sphere_add_no_gradient(setup):
