@@ -442,9 +442,21 @@ def _pixel_rays(cam: mujoco.MjvGLCamera, height: int, width: int, x_gl: np.ndarr
 
 
 class _Triangles:
-    """The sphere's triangles in the world, for ray queries (float64)."""
+    """The sphere's triangles in the world that face the eye, for ray queries (float64).
 
-    def __init__(self, tri_world: np.ndarray, tri_uv: np.ndarray):
+    The sphere is convex, so a triangle facing away is never the first one a ray from the eye meets.
+    """
+
+    def __init__(self, tri_world: np.ndarray, tri_uv: np.ndarray, eye: np.ndarray):
+        facing = (
+            np.einsum(
+                "fk,fk->f",
+                np.cross(tri_world[:, 1] - tri_world[:, 0], tri_world[:, 2] - tri_world[:, 0]),
+                tri_world[:, 0] - eye,
+            )
+            < 0
+        )
+        tri_world, tri_uv = tri_world[facing], tri_uv[facing]
         self.v0 = tri_world[:, 0]
         self.e1 = tri_world[:, 1] - self.v0
         self.e2 = tri_world[:, 2] - self.v0
@@ -683,7 +695,11 @@ class MapBuilder:
             raise SphereNotVisibleError(f"The sphere is not in camera {camera!r}'s scene (hidden group?).")
         verts, tex = _mesh_triangles(self.model, self.sphere_mesh)
         rot = np.asarray(geom.mat, np.float64).reshape(3, 3)
-        tris = _Triangles(verts.astype(np.float64) @ rot.T + np.asarray(geom.pos, np.float64), tex)
+        tris = _Triangles(
+            verts.astype(np.float64) @ rot.T + np.asarray(geom.pos, np.float64),
+            tex,
+            np.asarray(cam.pos, np.float64),
+        )
         rows, cols = np.divmod(pixel_index, w_img)
         x_c, y_c = cols + 0.5, h_img - rows - 0.5  # pixel centres, GL window coordinates
         o_c, d_c = _pixel_rays(cam, h_img, w_img, x_c, y_c)
