@@ -4,11 +4,13 @@
    episodes in its own scene (transfer_cube, top camera, 120x160, fast), with the compositor's maps.
 2. Times `loss_and_grad` (texture 128x128, the paper's augmentation, straight-through 8-bit) for N
    records on one CPU thread, against the README's 9-15 s per SPSA iteration (4 rollouts of 400 steps).
-3. With `--steps K`: K signed-gradient steps under an L∞ budget `--linf` on those records, then the
-   chunk deviation L_dev (radians, time-weighted; see `lerobot_uao.attack.whitebox`) of the victim on
-   MuJoCo's real render (never the compositor) of the same states, on the optimization states and on
-   held-out ones, against mid-grey and against `--random` textures of the same budget (each texel
-   ±linf). A measurement, not a closed-loop result: success rates come from `lerobot-uao eval`.
+3. With `--steps K`: K gradient steps under an L∞ budget `--linf` on those records (signed and Adam
+   with the paper's augmentation, and signed without augmentation: the fixed-view upper bound), then
+   the chunk deviation L_dev (radians, time-weighted; see `lerobot_uao.attack.whitebox`) of the victim
+   on MuJoCo's real render (never the compositor) of the same states and of held-out ones, against
+   mid-grey, `--random` textures of the same budget (each texel ±linf) and `--reference` (by default
+   the colour attack's red, which costs this victim 40 pp) for scale. A measurement, not a closed-loop
+   result: success rates come from `lerobot-uao eval`.
 
 Usage: `python benchmarks/whitebox_step.py [--seeds 4] [--heldout 2] [--steps 20] [--linf 0.125]`
 """
@@ -33,6 +35,7 @@ from lerobot_uao.attack.whitebox import (
 )
 from lerobot_uao.envs.aloha_uao import AlohaUAOEnv
 from lerobot_uao.envs.configs import AlohaUAOEnvConfig
+from lerobot_uao.patch import Patch
 from lerobot_uao.victims import VictimConfig, checkpoint_scene, make_victim, shipped_checkpoint
 
 
@@ -58,6 +61,9 @@ def main():
     parser.add_argument("--linf", type=float, default=0.125, help="L-inf budget of δ (texture units)")
     parser.add_argument("--random", type=int, default=3, help="random textures of the same budget")
     parser.add_argument("--batch-size", type=int, default=8)
+    parser.add_argument(
+        "--reference", default="results/colour/attack/patch", help="a patch to compare with ('' for none)"
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
 
@@ -105,34 +111,44 @@ def main():
 
     if args.steps <= 0:
         return
-    opt = GradientDescent(GradientDescentConfig(step="signed", lr=args.linf / 8, linf=args.linf), delta0)
-    augment = AugmentConfig()
-    t0 = time.perf_counter()
-    for k in range(args.steps):
-        lg = loss_and_grad(
-            opt.ask(), records, dvictim, objective, augment, np.random.default_rng([7, k]), args.batch_size
-        )
-        opt.tell(lg.grad)
+    signed = GradientDescentConfig(step="signed", lr=args.linf / 8, linf=args.linf)
+    runs = {
+        "white-box, signed, EOT": (signed, AugmentConfig()),
+        "white-box, Adam, EOT": (
+            GradientDescentConfig(step="adam", lr=args.linf / 8, linf=args.linf),
+            AugmentConfig(),
+        ),
+        "white-box, signed, no augmentation": (signed, AugmentConfig(enabled=False)),
+    }
+    textures = {"mid-grey": np.full((*env.texture_hw, 3), 0.5, np.float32)}
+    for name, (cfg, augment) in runs.items():
+        opt = GradientDescent(cfg, delta0)
+        t0 = time.perf_counter()
+        devs = []
+        for k in range(args.steps):
+            rng = np.random.default_rng([7, k])
+            lg = loss_and_grad(opt.ask(), records, dvictim, objective, augment, rng, args.batch_size)
+            opt.tell(lg.grad)
+            devs.append(lg.terms["deviation"])
+        step_s = (time.perf_counter() - t0) / args.steps
         print(
-            f"step {k}: J {lg.loss:+.4f}  L_dev {lg.terms['deviation']:.4f}  L_reg {lg.terms['reg']:.3f}",
+            f"{name}: {step_s:.2f} s / step; compositor L_dev by step: {np.round(devs, 4).tolist()}",
             flush=True,
         )
-    step_s = (time.perf_counter() - t0) / args.steps
+        textures[name] = opt.texture
     rng = np.random.default_rng(11)
-    grey = np.full((*env.texture_hw, 3), 0.5, np.float32)
-    randoms = [
-        np.clip(0.5 + args.linf * rng.choice([-1.0, 1.0], grey.shape), 0, 1).astype(np.float32)
-        for _ in range(args.random)
-    ]
-    print(f"{args.steps} steps in {step_s:.2f} s / step; L_dev on MuJoCo's render (rad), linf {args.linf}:")
+    for i in range(args.random):
+        delta = args.linf * rng.choice([-1.0, 1.0], (*env.texture_hw, 3))
+        textures[f"random ±linf #{i}"] = np.clip(0.5 + delta, 0, 1).astype(np.float32)
+    if args.reference:
+        textures[f"{args.reference} (no budget)"] = Patch.load(args.reference).resized(env.texture_hw).texture
+    print(f"L_dev of the victim's chunk on MuJoCo's render (rad, time-weighted), L∞ budget {args.linf}:")
     print("| texture | optimization states | held-out states |")
     print("|---|---|---|")
-    for name, tex in [("mid-grey", grey), ("white-box", opt.texture)] + [
-        (f"random ±linf #{i}", t) for i, t in enumerate(randoms)
-    ]:
-        print(
-            f"| {name} | {real_deviation(env, dvictim, records, tex, objective):.4f} | {real_deviation(env, dvictim, heldout, tex, objective):.4f} |"
-        )
+    for name, tex in textures.items():
+        opt_dev = real_deviation(env, dvictim, records, tex, objective)
+        held_dev = real_deviation(env, dvictim, heldout, tex, objective)
+        print(f"| {name} | {opt_dev:.4f} | {held_dev:.4f} |", flush=True)
     env.close()
 
 

@@ -79,8 +79,8 @@ __all__ = [
 # Uniform probe textures (uint8) whose renders give each pixel's gain and offset.
 PROBE_LEVELS = (0, 85, 170, 255)
 # A pixel belongs to the sphere if its segmentation says so, or if white and black textures move it
-# by more than this many 8-bit levels in some channel (multisampled edges).
-EDGE_RESPONSE_LEVELS = 2
+# by more than this many 8-bit levels in some channel (multisampled edges): 0, any pixel that moves.
+EDGE_RESPONSE_LEVELS = 0
 # Mipmap-level shares below this are measurement noise (8-bit renders) and are dropped.
 LEVEL_WEIGHT_FLOOR = 0.02
 
