@@ -40,16 +40,28 @@ where ``pyramid`` holds every mipmap level of the uint8 texture MuJoCo would be 
 gradient is the identity's), so the forward pass is MuJoCo's 8-bit arithmetic and the backward pass that
 of the same map without rounding.
 
-Accuracy (measured by ``tests/attack/test_compositor.py`` against MuJoCo's render of the same texture):
-in ``fast`` mode at least 99 % of the sphere's pixels within 2/255 on every channel; ``faithful`` mode
-adds shadows (a second, additive pass per shadow-casting light, each rounded to 8 bits, which the
-affine fit absorbs up to a level) and 4x multisampling, whose edge pixels mix two triangles' or the
-sphere's and the background's fragments; the measured bounds are in the tests and the README.
+Accuracy, against MuJoCo's render of the same texture (``benchmarks/compositor_accuracy.py``; the
+tolerance ``tests/attack/test_compositor.py`` holds it to): in ``fast`` mode at least 99 % of the
+sphere's pixels within 2/255 in every channel (measured: 100 % at 120x160 and 224x224, top and wrist
+cameras, Easy and Hard, except 0.02 % of wrist pixels at the sphere's poles, where the equirectangular
+mapping is singular), every other pixel exact. ``faithful`` mode adds shadows (an additive pass per
+shadow-casting light, each rounded to 8 bits, which the affine fit absorbs to about a level) and 4x
+multisampling: every triangle that covers one of a pixel's samples is a fragment of its own, shaded
+once at the pixel centre (its attributes extrapolated there) with its own level of detail. The maps
+model that (the triangle under each of the GL's sample positions; levels from each triangle's 2x2-quad
+derivatives, shifted so that their mean is the level the render shows), but the per-fragment levels
+are only measured as the pixel's mean: 92-99.5 % of the sphere's pixels within 2/255, least on the
+top camera at 120x160, where the 38-pixel sphere is mostly edge.
 
-Example:
-    >>> builder = MapBuilder(env)                      # an AlohaUAOEnv after reset / step
-    >>> maps = builder.build("top")                    # the sphere as MuJoCo draws it now
-    >>> image = composite(texture[None], [maps])       # (1, H, W, 3) float in [0, 1], differentiable
+Example::
+
+    env = AlohaUAOEnv(cameras=["top"], observation_height=120, observation_width=160, render_quality="fast")
+    env.reset(seed=0)
+    with MapBuilder(env) as builder:
+        maps = builder.build("top")                   # the sphere as MuJoCo draws it at this state
+    texture = torch.rand(1, 128, 128, 3, requires_grad=True)
+    image = composite(texture, [maps])                # (1, 120, 160, 3) in [0, 1], MuJoCo's pixels
+    image[0, ..., 0].sum().backward()                 # texture.grad: nonzero only where the sphere samples
 """
 
 from __future__ import annotations
