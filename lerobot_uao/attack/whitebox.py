@@ -733,10 +733,11 @@ def loss_and_grad(
     device = victim.device
     d = torch.tensor(delta, dtype=torch.float32, requires_grad=True)
     dev_sum = 0.0
+    grad_sum: torch.Tensor | None = None
     n_with_sphere = 0
     for start in range(0, n, batch_size):
         idx = list(range(start, min(n, start + batch_size)))
-        texture = torch.clamp(0.5 + d, 0.0, 1.0)  # per minibatch: each backward frees its graph
+        texture = torch.clamp(0.5 + d, 0.0, 1.0)  # per minibatch: each autograd.grad frees its graph
         tex_b = augment_texture(texture, shift[idx], contrast[idx], brightness[idx])  # (b, h, w, 3)
         images = {}
         for cam in _policy_cameras(victim, records[idx[0]]):
@@ -756,12 +757,18 @@ def loss_and_grad(
         chunk = victim.predict_chunk(images, state, [records[i].task for i in idx])
         clean = torch.from_numpy(np.stack([records[i].clean_chunk for i in idx])).to(device)
         dev = objective.deviation_loss(chunk, clean).sum() / n
-        (-objective.deviation * dev).backward()
+        # Only dJ/dδ: autograd.grad leaves the policy's weights (shared with the black-box path) alone
+        # and skips their gradients.
+        if dev.requires_grad:  # else no record of this minibatch shows the sphere
+            (g,) = torch.autograd.grad(-objective.deviation * dev, d, allow_unused=True)
+            if g is not None:
+                grad_sum = g if grad_sum is None else grad_sum + g
         dev_sum += float(dev.detach())
     reg = reg_loss_torch(d, objective.gamma, objective.tv_reduction)
-    (objective.reg * reg).backward()
+    (g,) = torch.autograd.grad(objective.reg * reg, d)
+    grad_sum = g if grad_sum is None else grad_sum + g
     loss = -objective.deviation * dev_sum + objective.reg * float(reg.detach())
-    grad = d.grad.detach().numpy().astype(np.float32)
+    grad = grad_sum.detach().numpy().astype(np.float32)
     return LossGrad(
         loss=float(loss),
         grad=grad,

@@ -101,6 +101,8 @@ def test_gradient_is_the_finite_difference_through_the_policy(setup):
     cfg, victim, env, builder = setup
     # A large sphere (2.5x: ~29 px at 48x64), so that the loss moves well above float32 noise.
     big = [Augmentation(scale=2.5)]
+    with LocalBackend(cfg) as backend:
+        (before,) = backend.run(victim, [6], [{"texture": texture_of(env, 1), "sphere_scale": 2.5}])
     records = collect(
         victim, env, [6], texture=texture_of(env, 1), augmentations=big, builder=builder, max_steps=6
     )
@@ -124,6 +126,11 @@ def test_gradient_is_the_finite_difference_through_the_policy(setup):
     # Straight-through: the rounded forward has the smooth map's gradient (same draws, same records).
     lg_q = loss_and_grad(delta, records, dv, objective, augment=NO_AUG)
     assert np.corrcoef(lg_q.grad.reshape(-1), lg.grad.reshape(-1))[0, 1] > 0.9
+    # The gradient path leaves the victim alone: no weight gradients, the black-box actions unchanged.
+    assert all(p.grad is None for p in victim.policy.parameters())
+    with LocalBackend(cfg) as backend:
+        (after,) = backend.run(victim, [6], [{"texture": texture_of(env, 1), "sphere_scale": 2.5}])
+    np.testing.assert_array_equal(after.actions, before.actions)
 
 
 def test_records_survive_a_round_trip_without_pickle(setup, tmp_path):
