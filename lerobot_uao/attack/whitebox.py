@@ -264,7 +264,9 @@ def collect(
     victim reads differ by condition: with ``texture`` the env's own observation (the sphere wearing
     the augmented texture), without it the same state rendered with the sphere hidden (the sphere is
     still placed, by the seed, so its maps exist). Building maps renders on the builder's own GL
-    context and never changes the simulation, so the actions are the rollout engine's.
+    context and never changes the simulation, so the actions are the rollout engine's. (In Hard mode a
+    distractor that would overlap the sphere is hidden in the sphere's scene, so there a clean frame
+    collected here can differ from a ``sphere=False`` env's by that distractor.)
 
     Args:
         victim: A :class:`~lerobot_uao.victims.PolicyVictim`.
