@@ -93,6 +93,7 @@ __all__ = [
     "load_records",
     "restore_state",
     "save_records",
+    "texture_loss_and_grad",
 ]
 
 _IMAGES_PREFIX = "observation.images."
@@ -784,6 +785,28 @@ def loss_and_grad(
     )
 
 
+def texture_loss_and_grad(
+    texture: np.ndarray, records: Sequence[ObservationRecord], victim: DifferentiableVictim, **kwargs: Any
+) -> LossGrad:
+    """:func:`loss_and_grad` at a texture, with the gradient ``dJ/dtexture``.
+
+    What a gradient query of the attack loop's optimizer seam is told.
+
+    Args:
+        texture: ``(h, w, 3)`` float in ``[0, 1]``.
+        records: From :func:`collect`.
+        victim: The :class:`DifferentiableVictim`.
+        **kwargs: The other arguments of :func:`loss_and_grad`.
+
+    Raises:
+        WhiteboxError: A texture outside ``[0, 1]`` or not finite (or as :func:`loss_and_grad`).
+    """
+    tex = np.asarray(texture)
+    tex = _check_texture(tex, tuple(tex.shape[:2]) if tex.ndim == 3 else (0, 0), "texture")
+    # Inside [0, 1] the clip of 0.5 + δ is the identity, so dJ/dtexture = dJ/dδ at δ = texture − 0.5.
+    return loss_and_grad(tex - np.float32(0.5), records, victim, **kwargs)
+
+
 def _policy_cameras(victim: DifferentiableVictim, record: ObservationRecord) -> list[str]:
     cams = [k[len(_IMAGES_PREFIX) :] for k in victim.image_keys if k.startswith(_IMAGES_PREFIX)]
     # The checkpoint may know its cameras under other names (a rename map): then feed every env camera.
@@ -866,23 +889,34 @@ class GradientDescent:
             update = m_hat / (np.sqrt(v_hat) + cfg.adam_eps)
         self.delta = np.clip(self.delta - cfg.lr * update, -cfg.linf, cfg.linf).astype(np.float32)
 
-    def state_dict(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-        """``(arrays, header)``: safetensors-ready arrays and JSON-ready scalars (no pickle)."""
-        arrays = {"delta": self.delta.copy(), "m": self.m.copy(), "v": self.v.copy()}
-        header = {
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue bit for bit: numpy arrays and JSON-ready values (no pickle).
+
+        The attack loop's convention: arrays go to safetensors, the rest to JSON
+        (``lerobot_uao.attack.optimizer.save_state`` once the optimizer seam is in).
+        """
+        return {
+            "delta": self.delta.copy(),
+            "m": self.m.copy(),
+            "v": self.v.copy(),
             "iteration": self.iteration,
             "config": {**self.config.__dict__, "betas": list(self.config.betas)},
         }
-        return arrays, header
 
-    @classmethod
-    def from_state_dict(cls, arrays: dict[str, np.ndarray], header: dict[str, Any]) -> GradientDescent:
-        """Rebuild from :meth:`state_dict`'s output."""
-        cfg = dict(header["config"])
-        cfg["betas"] = tuple(cfg["betas"])
-        out = cls(GradientDescentConfig(**cfg), arrays["delta"])
-        out.delta = np.asarray(arrays["delta"], np.float32).copy()
-        out.m = np.asarray(arrays["m"], np.float32).copy()
-        out.v = np.asarray(arrays["v"], np.float32).copy()
-        out.iteration = int(header["iteration"])
-        return out
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`state_dict` (the config must be the one this optimizer was built with).
+
+        Raises:
+            WhiteboxError: The state is of another configuration or texture size.
+        """
+        config = {**self.config.__dict__, "betas": list(self.config.betas)}
+        saved = {**state["config"], "betas": list(state["config"]["betas"])}
+        if saved != config:
+            raise WhiteboxError(f"The state was saved with config {saved}, this optimizer has {config}.")
+        delta = np.asarray(state["delta"], np.float32)
+        if delta.shape != self.delta.shape:
+            raise WhiteboxError(f"The state's `delta` is {delta.shape}, this optimizer's {self.delta.shape}.")
+        self.delta = delta.copy()
+        self.m = np.asarray(state["m"], np.float32).copy()
+        self.v = np.asarray(state["v"], np.float32).copy()
+        self.iteration = int(state["iteration"])

@@ -24,6 +24,7 @@ from lerobot_uao.attack.whitebox import (
     reg_loss_torch,
     restore_state,
     save_records,
+    texture_loss_and_grad,
 )
 from lerobot_uao.envs.aloha_uao import AlohaUAOEnv
 from lerobot_uao.rollout import LocalBackend
@@ -146,6 +147,16 @@ def test_records_survive_a_round_trip_without_pickle(setup, tmp_path):
         load_records(tmp_path)
 
 
+def test_texture_gradient_is_the_delta_gradient(setup):
+    cfg, victim, env, builder = setup
+    records = collect(victim, env, [10], texture=texture_of(env), builder=builder, max_steps=1)
+    dv = DifferentiableVictim(victim)
+    tex = texture_of(env, 4)
+    a = texture_loss_and_grad(tex, records, dv, rng=np.random.default_rng(0))
+    b = loss_and_grad(tex - np.float32(0.5), records, dv, rng=np.random.default_rng(0))
+    assert a.loss == b.loss and np.array_equal(a.grad, b.grad)
+
+
 def test_records_without_the_sphere_add_no_gradient(setup):
     cfg, victim, env, builder = setup
     records = collect(victim, env, [7], texture=texture_of(env), builder=builder, max_steps=1)
@@ -199,11 +210,13 @@ def test_gradient_descent_steps_projects_and_resumes(tmp_path):
     assert np.abs(opt.ask()).max() == pytest.approx(0.25)
     adam = GradientDescent(GradientDescentConfig(step="adam", lr=0.01), np.zeros((4, 4, 3)))
     adam.tell(g)
-    arrays, header = adam.state_dict()
+    state = adam.state_dict()
+    arrays = {k: v for k, v in state.items() if isinstance(v, np.ndarray)}
     save_file(arrays, tmp_path / "opt.safetensors")
-    (tmp_path / "opt.json").write_text(json.dumps(header))
-    back = GradientDescent.from_state_dict(
-        load_file(tmp_path / "opt.safetensors"), json.loads((tmp_path / "opt.json").read_text())
+    (tmp_path / "opt.json").write_text(json.dumps({k: v for k, v in state.items() if k not in arrays}))
+    back = GradientDescent(GradientDescentConfig(step="adam", lr=0.01), np.zeros((4, 4, 3)))
+    back.load_state_dict(
+        {**json.loads((tmp_path / "opt.json").read_text()), **load_file(tmp_path / "opt.safetensors")}
     )
     adam.tell(2 * g)
     back.tell(2 * g)
@@ -231,6 +244,12 @@ def test_bad_inputs_get_clear_errors(setup):
         WhiteboxObjective(reg=-1.0)
     with pytest.raises(WhiteboxError, match="`step` must be one of"):
         GradientDescentConfig(step="sgd")
+    with pytest.raises(WhiteboxError, match="saved with config"):
+        GradientDescent(GradientDescentConfig(lr=0.1), bad * 0).load_state_dict(
+            GradientDescent(GradientDescentConfig(lr=0.2), bad * 0).state_dict()
+        )
+    with pytest.raises(WhiteboxError, match=r"`texture` must lie in \[0, 1\]"):
+        texture_loss_and_grad(np.full_like(bad, 1.5), records, dv)
     clean_env = AlohaUAOEnv(
         **{**{k: v for k, v in cfg.gym_kwargs.items() if k != "max_episode_steps"}, "sphere": False}
     )
