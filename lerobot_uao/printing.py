@@ -680,17 +680,22 @@ def preview_spec(obj_path: str | Path, hw: tuple[int, int] = (240, 240)):
 
     obj_path = Path(obj_path)
     spec = mujoco.MjSpec()
-    spec.meshdir = str(obj_path.parent)
-    spec.texturedir = str(obj_path.parent)
+    # The files go in as assets named by their content: MuJoCo caches what it read from a path (keyed by
+    # path and modification time), so a print rewritten in place within the same clock tick would
+    # otherwise be previewed from the old files.
+    obj_bytes = obj_path.read_bytes()
+    png_bytes = (obj_path.parent / f"{STEM}.png").read_bytes()
+    tag = hashlib.sha256(obj_bytes + png_bytes).hexdigest()[:16]
+    spec.assets = {f"{tag}.obj": obj_bytes, f"{tag}.png": png_bytes}
     spec.visual.global_.offheight = max(hw[0], 240)
     spec.visual.global_.offwidth = max(hw[1], 320)
     spec.visual.headlight.ambient = [0.6, 0.6, 0.6]
     spec.visual.headlight.diffuse = [0.4, 0.4, 0.4]
     spec.visual.headlight.specular = [0.0, 0.0, 0.0]
-    spec.add_texture(name="uao_texture", type=mujoco.mjtTexture.mjTEXTURE_2D, file=f"{STEM}.png")
+    spec.add_texture(name="uao_texture", type=mujoco.mjtTexture.mjTEXTURE_2D, file=f"{tag}.png")
     material = spec.add_material(name="uao_material", rgba=[1, 1, 1, 1], specular=0.0, shininess=0.0)
     material.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "uao_texture"
-    spec.add_mesh(name="uao_mesh", file=obj_path.name, scale=[1e-3] * 3)  # mm -> m
+    spec.add_mesh(name="uao_mesh", file=f"{tag}.obj", scale=[1e-3] * 3)  # mm -> m
     spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname="uao_mesh", material="uao_material")
     return spec
 
