@@ -232,7 +232,7 @@ def test_real_pi0_runs_an_action_chunk_in_aloha_uao_with_the_sphere(tmp_path):
     assert r["image_features"] == ["observation.images.top"]
     assert r["tokenizer_class"] == "TokenizersBackend"  # the planted one, loaded by name offline
     # A whole chunk ran, then the next chunk was predicted and its first action applied.
-    assert r["condition"] == "sphere"
+    assert r["condition"] == "patch"
     assert r["n_steps"] == CHUNK + 1
     assert len(r["actions"]) == CHUNK + 1 and all(len(a) == 14 for a in r["actions"])
     assert r["states_shape"] == [CHUNK + 1, 14]
