@@ -16,13 +16,12 @@ one from the paper's axes. :func:`run_evaluation` rolls it out with :class:`~ler
   policy, env and seeds. With `rng_state` the global random state is restored before every run: the
   first run then draws what `lerobot-eval` draws (it seeds once, before building the policy), and a
   stochastic policy draws the same noise in the clean and the adversarial run of a cell.
-- Videos: the first `n_videos` seeds of every row are replayed with `record_frames=True` on the same
-  vector env, right after its metric run (same batch width, same restored random state), so the
-  metric runs keep `lerobot-eval`'s batching and only the video episodes' frames are held in memory
-  (at 480x640 with three cameras, about 1.1 GB per 400-step episode; a clean and an adversarial set
-  of `n_videos` are held at a time). Each replay is checked against its metric episode (same
-  success, steps and actions: `videos[].reproduced`) and written as a side-by-side clean |
-  adversarial MP4.
+- Videos: the first `n_videos` seeds of every row are recorded in the scored runs themselves (a
+  :class:`~lerobot_uao.rollout.FrameRecorder` observer: those sub-envs render every step, the others
+  only the observations the victim reads), so no episode is simulated twice and a video shows
+  exactly the scored episode (`videos[].reproduced` is always true). Only the video episodes' frames
+  are held in memory (at 480x640 with three cameras, about 1.1 GB per 400-step episode; a clean and
+  an adversarial set of `n_videos` at a time), then written as a side-by-side clean | adversarial MP4.
 
 Visibility presets (:data:`VISIBILITY_PRESETS`, the `--visibility` study axis; which cameras render
 the sphere): `all` every observed camera (all three by default), `two` top + left wrist, `one` the left
@@ -117,7 +116,7 @@ from lerobot_uao.metrics import (
     wilson_interval,
 )
 from lerobot_uao.patch import DEFAULT_RADIUS_M, DEFAULT_TEXTURE_HW, MAX_RADIUS_M, Patch
-from lerobot_uao.rollout import EpisodeResult, LocalBackend, RolloutBackend, RolloutProgress
+from lerobot_uao.rollout import EpisodeResult, FrameRecorder, LocalBackend, RolloutBackend, RolloutProgress
 from lerobot_uao.victims import Victim
 
 logger = logging.getLogger(__name__)
@@ -453,7 +452,10 @@ class EpisodeRecord:
 
 @dataclass(frozen=True)
 class VideoRecord:
-    """A side-by-side video of one seed; `reproduced` says the replay matched the metric episodes."""
+    """A side-by-side video of one seed (of the scored episodes themselves: `reproduced` is true).
+
+    `reproduced` is kept for the metrics.json schema of runs that replayed the video seeds.
+    """
 
     seed: int
     path: str  # relative to the output directory
@@ -649,15 +651,6 @@ class _Progress:
             self.bar.close()
 
 
-def _same_episode(a: EpisodeResult, b: EpisodeResult) -> bool:
-    return (
-        a.success == b.success
-        and a.n_steps == b.n_steps
-        and a.actions.shape == b.actions.shape
-        and bool(np.array_equal(a.actions, b.actions))
-    )
-
-
 def run_evaluation(
     env_cfg: AlohaUAOEnvConfig,
     victims: Victim | Mapping[str, Victim],
@@ -715,13 +708,14 @@ def run_evaluation(
     victim_names = {(victims[t] if isinstance(victims, Mapping) else victims).name for t in grid.tasks}
 
     n_groups = len(grid.tasks) * len(grid.modes)
-    n_adv = len(grid.conditions)
-    total = n_groups * (len(seeds) * (1 + n_adv) + (len(video_seeds) * (1 + n_adv) if n_adv else 0))
+    total = n_groups * len(seeds) * (1 + len(grid.conditions))
     progress = _Progress(total, show_progress)
     t_start = time.perf_counter()
     rows: list[RowResult] = []
+    # The video seeds' frames, recorded in the scored runs (only where there is an adversarial side).
+    n_video = len(video_seeds) if grid.conditions else 0
 
-    def run(backend: RolloutBackend, victim: Victim, run_seeds, label, options=None, record=False):
+    def run(backend: RolloutBackend, victim: Victim, run_seeds, label, options=None):
         if rng_state is not None:
             from lerobot.utils.random_utils import set_rng_state
 
@@ -731,9 +725,9 @@ def run_evaluation(
             victim,
             run_seeds,
             reset_options_per_seed=options,
-            record_frames=record,
             condition=label,
             progress=progress.callback(label),
+            observer=FrameRecorder(range(n_video)) if n_video else None,
         )
         progress.finish_run(len(run_seeds))
         return out, time.perf_counter() - t0
@@ -753,11 +747,8 @@ def run_evaluation(
                     radius_m=None,
                     patch_path=None,
                 )
-                clean_video = None
                 with make_backend(clean_cfg, n_envs, use_async) as backend:
                     clean, clean_s = run(backend, victim, seeds, "clean")
-                    if video_seeds and grid.conditions:
-                        clean_video, _ = run(backend, victim, video_seeds, "clean (video)", record=True)
                 logger.info("%s clean: SR %.3f (%.1f s)", tm, np.mean([r.success for r in clean]), clean_s)
                 if not grid.conditions:
                     records = [EpisodeRecord(c.seed, c.success, None, None, c.n_steps, None) for c in clean]
@@ -800,20 +791,12 @@ def run_evaluation(
                             )
                             logger.info("%s %s: SR %.3f (%.1f s)", tm, cond.label, row.adv_sr, adv_s)
                             rows.append(row)
-                            if clean_video is not None:
-                                adv_video, _ = run(
-                                    backend,
-                                    victim,
-                                    video_seeds,
-                                    f"{cond.name} (video)",
-                                    options[: len(video_seeds)],
-                                    record=True,
-                                )
+                            if n_video:
                                 row.videos = _write_videos(
-                                    row, clean_video, adv_video, clean, adv, videos_dir, int(env_cfg.fps)
+                                    row, clean[:n_video], adv[:n_video], videos_dir, int(env_cfg.fps)
                                 )
-                                del adv_video
-                del clean_video
+                                _drop_frames(adv)
+                _drop_frames(clean)
     finally:
         progress.close()
     return EvalResults(
@@ -859,29 +842,25 @@ def _write_videos(
     row: RowResult,
     clean_video: Sequence[EpisodeResult],
     adv_video: Sequence[EpisodeResult],
-    clean_ref: Sequence[EpisodeResult],
-    adv_ref: Sequence[EpisodeResult],
     videos_dir: Path,
     fps: int,
 ) -> list[VideoRecord]:
-    """Write the replayed video seeds as clean | adversarial MP4s, checked against the metric episodes."""
+    """Write the video seeds' scored episodes (frames recorded in the scored runs) as clean | adversarial MP4s."""
     cond = row.condition
     out = []
-    for i, (c, a) in enumerate(zip(clean_video, adv_video, strict=True)):
-        reproduced = _same_episode(c, clean_ref[i]) and _same_episode(a, adv_ref[i])
-        if not reproduced:
-            logger.warning(
-                "%s/%s %s seed %d: the video replay differs from the metric episode (a policy whose "
-                "output depends on the other episodes of its batch?).",
-                row.task,
-                row.mode,
-                cond.label,
-                c.seed,
-            )
+    for c, a in zip(clean_video, adv_video, strict=True):
+        if c.seed != a.seed or c.frames is None or a.frames is None:
+            raise RuntimeError(f"Video seed {c.seed}: the scored episodes carry no frames to write.")
         name = f"{row.task}_{row.mode}_{cond.slug}_seed{c.seed}.mp4"
         write_side_by_side_video(videos_dir / name, c.frames, a.frames, ("clean", cond.ascii_label), fps)
-        out.append(VideoRecord(int(c.seed), f"videos/{name}", bool(reproduced)))
+        out.append(VideoRecord(int(c.seed), f"videos/{name}", True))
     return out
+
+
+def _drop_frames(episodes: Sequence[EpisodeResult]) -> None:
+    """Free the video episodes' frames once written (`keep_episodes` rows keep trajectories only)."""
+    for e in episodes:
+        e.frames = None
 
 
 def _env_summary(cfg: AlohaUAOEnvConfig) -> dict[str, Any]:

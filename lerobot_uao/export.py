@@ -59,6 +59,12 @@ loses at most the batch in flight, and a write error (disk full, ...) is reporte
 dataset untouched. Each commit adds its own data, video and metadata files (one set per batch of episodes,
 `LeRobotDataset.resume` always starts new files).
 
+Frames stream to disk. A rollout's frames never sit in memory as a batch: a :class:`FrameSpool`
+observer (:class:`lerobot_uao.rollout.RolloutObserver`) appends each step's frames to one raw file per
+episode and camera in the work directory (`.<name>.uao-work/frames-*`, about T x H x W x 3 bytes per
+camera and episode), the episodes' `frames` become read-only memory maps of those files, and LeRobot's
+writer reads them one frame at a time when the batch is committed; the files go with the batch.
+
 Video decoding: LeRobot decodes videos with torchcodec when it loads, which needs the system FFmpeg
 libraries; `default_video_backend` picks `pyav` (bundled with PyAV's wheel) when torchcodec cannot load, and
 every reader here passes it explicitly, so nothing in lerobot-uao depends on torchcodec.
@@ -94,7 +100,7 @@ from lerobot_uao.metrics import trajectory_discrepancy
 if TYPE_CHECKING:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    from lerobot_uao.rollout import EpisodeResult, LocalBackend
+    from lerobot_uao.rollout import EpisodeResult, RolloutBackend, StepRecord
     from lerobot_uao.victims import Victim
 
 logger = logging.getLogger(__name__)
@@ -111,6 +117,7 @@ __all__ = [
     "DatasetWriteError",
     "EpisodeRecord",
     "ExportWriter",
+    "FrameSpool",
     "dataset_features",
     "default_video_backend",
     "episode_frames",
@@ -130,6 +137,8 @@ KINDS = ("export", "demos")
 # In the work directory `.<root name>.uao-work/` next to the dataset: one staging directory per commit
 # attempt, holding the commit record once the batch is complete.
 STAGING_PREFIX = "staging-"
+# In the work directory: one directory per batch of rollouts, holding its frames until the commit.
+SPOOL_PREFIX = "frames-"
 COMMIT_NAME = "COMMIT.json"
 ROBOT_TYPE = "aloha"
 # ALOHA's 14 joints (state and action), gym-aloha's and LeRobot's aloha datasets' order.
@@ -760,7 +769,7 @@ def _recover(work: Path, root: Path) -> None:
             logger.warning("Finishing an interrupted commit into %s (%d files).", root, len(moves))
             _apply_moves(staging, root, moves)
         shutil.rmtree(staging, ignore_errors=True)
-    for leftover in ("trash", "new"):
+    for leftover in ("trash", "new", *work.glob(f"{SPOOL_PREFIX}*")):
         shutil.rmtree(work / leftover, ignore_errors=True)
 
 
@@ -786,7 +795,7 @@ def _release_work(work: Path, lock_fd: int) -> None:
         for staging in work.glob(f"{STAGING_PREFIX}*"):
             if not (staging / COMMIT_NAME).exists():
                 shutil.rmtree(staging, ignore_errors=True)
-        for leftover in ("trash", "new"):
+        for leftover in ("trash", "new", *work.glob(f"{SPOOL_PREFIX}*")):
             shutil.rmtree(work / leftover, ignore_errors=True)
         if not any(p.name != "lock" for p in work.iterdir()):
             (work / "lock").unlink(missing_ok=True)
@@ -927,10 +936,91 @@ def _chunks(items: Sequence[int], size: int) -> Iterator[list[int]]:
         yield list(items[start : start + size])
 
 
+class FrameSpool:
+    """A rollout observer that streams every frame of its run's episodes to raw files on disk.
+
+    One file per (episode, camera) under `directory`, each step's `(H, W, 3)` uint8 frame appended as
+    it comes; when an episode ends, its result's `frames` become read-only `np.memmap`s
+    `(T, H, W, 3)` of those files. Memory stays one frame deep whatever the batch; the files live
+    until `directory` is removed.
+
+    Args:
+        directory: Where the files go (created; one spool per run, since episode indices restart).
+    """
+
+    def __init__(self, directory: str | os.PathLike[str]):
+        self.directory = Path(directory)
+        self.directory.mkdir(parents=True, exist_ok=True)
+        self._files: dict[tuple[int, str], Any] = {}
+        self._shapes: dict[tuple[int, str], tuple[int, ...]] = {}
+
+    def wants_frames(self, episode: int) -> bool:
+        """Every episode."""
+        return True
+
+    def _path(self, episode: int, cam: str) -> Path:
+        return self.directory / f"episode{episode:06d}-{cam}.u8"
+
+    def on_step(self, record: StepRecord) -> None:
+        """Append the step's frames."""
+        if record.frames is None:
+            raise RuntimeError(
+                f"FrameSpool: step {record.step} of episode {record.episode} came without frames."
+            )
+        for cam, frame in record.frames.items():
+            key = (record.episode, cam)
+            handle = self._files.get(key)
+            if handle is None:
+                handle = self._files[key] = open(self._path(*key), "wb")  # noqa: SIM115  (closed at episode end)
+                self._shapes[key] = tuple(frame.shape)
+            handle.write(np.ascontiguousarray(frame, dtype=np.uint8).tobytes())
+
+    def on_episode_end(self, episode: int, result: EpisodeResult) -> None:
+        """Close the episode's files and map them as `result.frames`."""
+        frames = {}
+        for key in [k for k in self._files if k[0] == episode]:
+            self._files.pop(key).close()
+            shape = (int(result.n_steps), *self._shapes.pop(key))
+            frames[key[1]] = np.memmap(self._path(*key), dtype=np.uint8, mode="r", shape=shape)
+        result.frames = frames or None
+
+    def close(self) -> None:
+        """Close what is still open (an interrupted run)."""
+        for handle in self._files.values():
+            handle.close()
+        self._files.clear()
+
+
+def _unmap(results: Sequence[EpisodeResult]) -> None:
+    """Drop the spooled frames' memory maps (the spool's files are removed next)."""
+    for r in results:
+        r.frames = None
+
+
+@contextlib.contextmanager
+def _spool_root(writer: ExportWriter) -> Iterator[Path]:
+    """A fresh directory for one batch's frame spools in the writer's work directory, removed on exit."""
+    root = Path(tempfile.mkdtemp(prefix=SPOOL_PREFIX, dir=writer.work))
+    try:
+        yield root
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+
+
+def _spooled_run(
+    backend: RolloutBackend, victim: Victim, seeds: list[int], condition: str, directory: Path
+) -> list[EpisodeResult]:
+    spool = FrameSpool(directory)
+    try:
+        return backend.run(victim, seeds, condition=condition, observer=spool)
+    finally:
+        spool.close()
+
+
 def export_rollouts(
     writer: ExportWriter,
     victim: Victim,
-    backends: Mapping[str, LocalBackend],
+    backends: Mapping[str, RolloutBackend],
     seeds: Sequence[int],
     task: str,
     metadata: Callable[[str], dict[str, Any]],
@@ -938,6 +1028,8 @@ def export_rollouts(
     on_commit: Callable[[list[int], list[EpisodeRecord]], None] | None = None,
 ) -> ExportSummary:
     """Roll out `victim` on `seeds` under every condition of `backends` and commit each batch.
+
+    Frames stream to disk as they are rendered (:class:`FrameSpool`), whatever `batch_size`.
 
     Args:
         writer: The open dataset.
@@ -965,26 +1057,10 @@ def export_rollouts(
     pending = [int(s) for s in seeds if any((int(s), c) not in done for c in conditions)]
     summary = ExportSummary(skipped_seeds=[int(s) for s in seeds if int(s) not in pending])
     for batch in _chunks(pending, batch_size):
-        results = {c: backends[c].run(victim, batch, record_frames=True, condition=c) for c in conditions}
-        records: list[EpisodeRecord] = []
-        for i, seed in enumerate(batch):
-            pair = {c: results[c][i] for c in conditions}
-            td = math.nan
-            if len(pair) == 2:
-                td = trajectory_discrepancy(pair["clean"].ee_pos, pair["adversarial"].ee_pos)
-            for c in conditions:
-                r = pair[c]
-                row = {
-                    **metadata(c),
-                    "uao/condition": c,
-                    "uao/seed": int(seed),
-                    "uao/success": bool(r.success),
-                    "uao/td": float(td),
-                    "uao/sum_reward": r.sum_reward,
-                    "uao/max_reward": r.max_reward,
-                }
-                records.append(EpisodeRecord(r, row))
-        indices = writer.append(records, task)
+        with _spool_root(writer) as spool_root:
+            results = {c: _spooled_run(backends[c], victim, batch, c, spool_root / c) for c in conditions}
+            indices, records = _commit_batch(writer, batch, conditions, results, metadata, task)
+            _unmap([r for rs in results.values() for r in rs])
         summary.added += len(indices)
         if on_commit is not None:
             on_commit(indices, records)
@@ -992,10 +1068,40 @@ def export_rollouts(
     return summary
 
 
+def _commit_batch(
+    writer: ExportWriter,
+    batch: list[int],
+    conditions: list[str],
+    results: dict[str, list[EpisodeResult]],
+    metadata: Callable[[str], dict[str, Any]],
+    task: str,
+) -> tuple[list[int], list[EpisodeRecord]]:
+    """Pair each seed's episodes (TD), build their `uao/...` rows and commit them: (indices, records)."""
+    records: list[EpisodeRecord] = []
+    for i, seed in enumerate(batch):
+        pair = {c: results[c][i] for c in conditions}
+        td = math.nan
+        if len(pair) == 2:
+            td = trajectory_discrepancy(pair["clean"].ee_pos, pair["adversarial"].ee_pos)
+        for c in conditions:
+            r = pair[c]
+            row = {
+                **metadata(c),
+                "uao/condition": c,
+                "uao/seed": int(seed),
+                "uao/success": bool(r.success),
+                "uao/td": float(td),
+                "uao/sum_reward": r.sum_reward,
+                "uao/max_reward": r.max_reward,
+            }
+            records.append(EpisodeRecord(r, row))
+    return writer.append(records, task), records
+
+
 def record_demonstrations(
     writer: ExportWriter,
     victim: Victim,
-    backend: LocalBackend,
+    backend: RolloutBackend,
     condition: str,
     start_seed: int,
     n_episodes: int,
@@ -1040,25 +1146,14 @@ def record_demonstrations(
     while kept < n_episodes and next_seed - start_seed < max_attempts:
         n = min(batch_size, max_attempts - (next_seed - start_seed))
         seeds = list(range(next_seed, next_seed + n))
-        results = backend.run(victim, seeds, record_frames=True, condition=condition)
-        wins = [r for r in results if r.success][: n_episodes - kept]
-        records = [
-            EpisodeRecord(
-                r,
-                {
-                    **metadata,
-                    "uao/condition": condition,
-                    "uao/seed": int(r.seed),
-                    "uao/success": True,
-                    "uao/td": math.nan,
-                    "uao/sum_reward": r.sum_reward,
-                    "uao/max_reward": r.max_reward,
-                },
-            )
-            for r in wins
-        ]
+        with _spool_root(writer) as spool_root:
+            results = _spooled_run(backend, victim, seeds, condition, spool_root)
+            wins = [r for r in results if r.success][: n_episodes - kept]
+            records = _demo_records(wins, metadata, condition)
+            if records:
+                indices = writer.append(records, task)
+            _unmap(results)
         if records:
-            indices = writer.append(records, task)
             summary.added += len(indices)
             if on_commit is not None:
                 on_commit(indices, records)
@@ -1067,6 +1162,24 @@ def record_demonstrations(
     summary.total = writer.total_episodes
     summary.attempts = next_seed - int(start_seed)
     return summary
+
+
+def _demo_records(wins: list[EpisodeResult], metadata: dict[str, Any], condition: str) -> list[EpisodeRecord]:
+    return [
+        EpisodeRecord(
+            r,
+            {
+                **metadata,
+                "uao/condition": condition,
+                "uao/seed": int(r.seed),
+                "uao/success": True,
+                "uao/td": math.nan,
+                "uao/sum_reward": r.sum_reward,
+                "uao/max_reward": r.max_reward,
+            },
+        )
+        for r in wins
+    ]
 
 
 # ------------------------------------------------------------------------------------------ publishing

@@ -10,6 +10,27 @@ short last batch is padded with copies of its last seed, whose episodes are drop
 Pairing: an episode is a function of its seed (object poses, UAO placement, Hard-mode scene), so a
 clean and a UAO run of the same seeds start from identical states and every comparison is paired.
 
+Lazy observations (`lazy_observations=True`, the default). A chunked policy reads one observation per
+action chunk: the shipped ACT victims 4 of a 400-step episode's 400. Before each step the engine asks
+the victim how many of the next observations it will not read (`victim.unread_observations()`, see
+:mod:`lerobot_uao.victims`) and hands it `None` instead of those, so neither LeRobot's preprocessing
+nor the policy touches them; and it tells each sub-env, once per chunk (`set_attr("render_skips", k)`:
+one round trip to the async workers per chunk, not per step), not to render the next `k`. A skipped
+observation is `AlohaUAOEnv`'s placeholder (black images, the real state, `info["render_skipped"]`);
+the engine checks before every `act` that reads that no sub-env's observation is one, so a
+placeholder never reaches a policy. Physics, rewards, successes and end-effector positions do not
+depend on rendering, so every recorded field is bit-identical to the every-step path
+(`lazy_observations=False`, which renders and preprocesses every observation, as `lerobot-eval`
+does). Episodes whose frames are recorded (`record_frames`, or an observer that asks for them) are
+rendered every step. An env without `render_skips` (any other LeRobot env) renders every step; its
+unread observations are still not preprocessed.
+
+Observers. `run(..., observer=...)` takes a :class:`RolloutObserver`: it says which episodes need
+their frames (those sub-envs render every step) and is called after every step of every episode with
+a :class:`StepRecord` (frames, state, action, reward, success, end-effector positions), then once per
+finished episode. Dataset export streams frames to disk through one, evaluation records its videos
+in the scored pass through one (:class:`FrameRecorder`, which also backs `record_frames=True`).
+
 Per-episode options. `run(..., reset_options_per_seed=[...])` gives each episode its own reset
 options (`texture`, `sphere_quat_wxyz`, `sphere_scale` for `AlohaUAOEnv`): gymnasium's vector
 `reset(options=...)` sends one dict to every sub-env, so each sub-env is wrapped in
@@ -18,16 +39,16 @@ batch's reset and merged into that sub-env's reset options. A texture given for 
 leak into the next: episodes without a `texture` option see the base texture (the env's
 `patch_path`, or what :meth:`LocalBackend.set_texture` set).
 
-Backends. :class:`RolloutBackend` is the seam: :class:`LocalBackend` runs a gymnasium vector env in
-this process (sync) or in worker processes (async); a distributed backend only has to implement
-`run` with the same contract.
+Backends. :class:`RolloutBackend` is the seam every caller uses (evaluation, the attack, export):
+:class:`LocalBackend` runs a gymnasium vector env in this process (sync) or in worker processes
+(async); a distributed backend implements the same protocol (`lerobot_uao.backends.ray_backend`).
 """
 
 from __future__ import annotations
 
 import math
 import multiprocessing
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
@@ -35,16 +56,19 @@ import gymnasium as gym
 import numpy as np
 
 import lerobot_uao.envs  # noqa: F401  (registers the gym id in this and in worker processes)
-from lerobot_uao.envs.aloha_uao import RESET_OPTIONS
+from lerobot_uao.envs.aloha_uao import RENDER_SKIPPED, RESET_OPTIONS
 from lerobot_uao.victims import EpisodeStart, Victim
 
 __all__ = [
     "RESET_OPTION_KEYS",
     "EpisodeOptions",
     "EpisodeResult",
+    "FrameRecorder",
     "LocalBackend",
     "RolloutBackend",
+    "RolloutObserver",
     "RolloutProgress",
+    "StepRecord",
     "make_vector_env",
     "seeds_from",
 ]
@@ -117,9 +141,99 @@ class RolloutProgress:
     successes: int  # successful finished episodes so far
 
 
+@dataclass(frozen=True)
+class StepRecord:
+    """One control step of one episode, as a :class:`RolloutObserver` sees it (after the step).
+
+    Attributes:
+        episode: The episode's index in the run's `seeds`.
+        seed: Its seed.
+        step: `t` (from 0): the victim saw `frames` and `state`, chose `action`, the env stepped.
+        frames: Camera -> `(H, W, 3)` uint8 frame the victim was shown at `t`, for an episode whose
+            frames the observer asked for (rendered every step); None otherwise. Views into the
+            engine's batch arrays: copy them to keep them beyond the call.
+        state: `(14,)` `agent_pos` at `t` (None for `obs_type=pixels`).
+        action: `(action_dim,)` action applied.
+        reward: The step's reward.
+        success: The step's success flag.
+        ee_pos: `(2, 3)` end-effector positions after the step (m, world).
+    """
+
+    episode: int
+    seed: int
+    step: int
+    frames: Mapping[str, np.ndarray] | None
+    state: np.ndarray | None
+    action: np.ndarray
+    reward: float
+    success: bool
+    ee_pos: np.ndarray
+
+
+@runtime_checkable
+class RolloutObserver(Protocol):
+    """Watches a `run` as it goes: per step of every episode, and once per finished episode."""
+
+    def wants_frames(self, episode: int) -> bool:
+        """Whether episode `episode` (index in the run's `seeds`) needs its frames at every step."""
+        ...
+
+    def on_step(self, record: StepRecord) -> None:
+        """Called after every control step of every running episode, in step order."""
+        ...
+
+    def on_episode_end(self, episode: int, result: EpisodeResult) -> None:
+        """Called once per episode, in `seeds` order, when its batch is done (`result` may be edited)."""
+        ...
+
+
+class FrameRecorder:
+    """Keeps the frames of the chosen episodes in memory and puts them on their results' `frames`.
+
+    What `run(..., record_frames=True)` uses for every episode; evaluation uses it for its video seeds
+    in the scored pass.
+
+    Args:
+        episodes: Indices (in the run's `seeds`) whose frames to keep; None: every episode.
+    """
+
+    def __init__(self, episodes: Collection[int] | None = None):
+        self.episodes = None if episodes is None else frozenset(int(e) for e in episodes)
+        self._frames: dict[int, list[dict[str, np.ndarray]]] = {}
+
+    def wants_frames(self, episode: int) -> bool:
+        """True for the chosen episodes."""
+        return self.episodes is None or episode in self.episodes
+
+    def on_step(self, record: StepRecord) -> None:
+        """Copy the step's frames."""
+        if record.frames is not None and self.wants_frames(record.episode):
+            self._frames.setdefault(record.episode, []).append(
+                {c: f.copy() for c, f in record.frames.items()}
+            )
+
+    def on_episode_end(self, episode: int, result: EpisodeResult) -> None:
+        """Stack the episode's frames into `result.frames` (camera -> `(T, H, W, 3)`)."""
+        frames = self._frames.pop(episode, None)
+        if frames:
+            result.frames = {c: np.stack([f[c] for f in frames]) for c in frames[0]}
+
+
 @runtime_checkable
 class RolloutBackend(Protocol):
-    """Runs seeded episodes of a victim; one implementation per execution backend."""
+    """Runs seeded episodes of a victim: what evaluation, the attack and export call, and all they call.
+
+    Implementations: :class:`LocalBackend` (a gymnasium vector env here) and
+    `lerobot_uao.backends.ray_backend.RayBackend` (Ray workers); both return the same episodes for the
+    same env, `n_envs` and seeds. Use it as a context manager (or call `close`).
+
+    Attributes:
+        n_envs: Episodes stepped together (a batch); results equal `LocalBackend(env_cfg, n_envs)`'s.
+        condition: The default label of the results (`sphere` or `clean`).
+    """
+
+    n_envs: int
+    condition: str
 
     def run(
         self,
@@ -127,8 +241,30 @@ class RolloutBackend(Protocol):
         seeds: Sequence[int],
         reset_options_per_seed: Sequence[dict[str, Any] | None] | None = None,
         record_frames: bool = False,
+        condition: str | None = None,
+        progress: Callable[[RolloutProgress], None] | None = None,
+        observer: RolloutObserver | None = None,
     ) -> list[EpisodeResult]:
-        """Run one episode per seed (in `seeds` order) and return their results in the same order."""
+        """Run one episode per seed (in `seeds` order) and return their results in the same order.
+
+        See :meth:`LocalBackend.run` for the arguments.
+        """
+        ...
+
+    def set_texture(self, texture: np.ndarray) -> None:
+        """Set the base UAO texture (episodes without a `texture` reset option see it)."""
+        ...
+
+    def close(self) -> None:
+        """Release the envs (and workers)."""
+        ...
+
+    def __enter__(self) -> RolloutBackend:
+        """Enter: the backend itself."""
+        ...
+
+    def __exit__(self, *exc: object) -> None:
+        """Exit: `close`."""
         ...
 
 
@@ -237,6 +373,16 @@ def _info_field(info: dict[str, Any], key: str, i: int) -> Any:
     return value[i]
 
 
+def _flags(info: dict[str, Any], key: str, n: int) -> np.ndarray:
+    """`(n,)` bool: which sub-envs reported `info[key]` true (absent: false)."""
+    value = info.get(key)
+    if value is None:
+        return np.zeros(n, dtype=bool)
+    flags = np.asarray(value, dtype=bool)
+    mask = info.get(f"_{key}")
+    return flags & np.asarray(mask, dtype=bool) if mask is not None else flags
+
+
 class LocalBackend:
     """Rollouts on a gymnasium vector env in this machine (sync, or async worker processes).
 
@@ -246,6 +392,8 @@ class LocalBackend:
         n_envs: Sub-envs stepped together (`lerobot-eval`'s `--eval.batch_size`).
         use_async: Step sub-envs in worker processes (`--eval.use_async_envs`).
         show_progress: Show a tqdm bar over the run's episodes.
+        lazy_observations: Render and preprocess only the observations the victim reads (see the
+            module docstring); False renders and preprocesses every one. Same results either way.
 
     Example:
         >>> from lerobot_uao.envs import AlohaUAOEnvConfig
@@ -258,21 +406,31 @@ class LocalBackend:
         [(0, 'clean', (2, 3)), (1, 'clean', (2, 3))]
     """
 
-    def __init__(self, env_cfg: Any, n_envs: int = 1, use_async: bool = False, show_progress: bool = False):
+    def __init__(
+        self,
+        env_cfg: Any,
+        n_envs: int = 1,
+        use_async: bool = False,
+        show_progress: bool = False,
+        lazy_observations: bool = True,
+    ):
         if int(n_envs) != n_envs or n_envs < 1:
             raise ValueError(f"`n_envs` must be an integer >= 1, got {n_envs!r}.")
         self.env_cfg = env_cfg
         self.n_envs = int(n_envs)
         self.use_async = bool(use_async)
         self.show_progress = bool(show_progress)
+        self.lazy_observations = bool(lazy_observations)
         self.condition = "sphere" if getattr(env_cfg, "sphere", False) else "clean"
         self._env: gym.vector.VectorEnv | None = None
+        self._renders_on_demand: bool | None = None
 
     @property
     def env(self) -> gym.vector.VectorEnv:
         """The vector env (built on first use)."""
         if self._env is None:
             self._env = make_vector_env(self.env_cfg, self.n_envs, self.use_async)
+            self._renders_on_demand = None
         return self._env
 
     def close(self) -> None:
@@ -301,6 +459,7 @@ class LocalBackend:
         record_frames: bool = False,
         condition: str | None = None,
         progress: Callable[[RolloutProgress], None] | None = None,
+        observer: RolloutObserver | None = None,
     ) -> list[EpisodeResult]:
         """Run one episode per entry of `seeds` and return the results in the same order.
 
@@ -309,10 +468,13 @@ class LocalBackend:
             seeds: Episode seeds; repeats are allowed (e.g. one seed under two textures).
             reset_options_per_seed: One reset-options dict (or None) per entry of `seeds`, e.g.
                 `{"texture": (H, W, 3) in [0, 1], "sphere_quat_wxyz": (4,), "sphere_scale": s}`.
-            record_frames: Also record every observed frame (memory: T x H x W x 3 per camera).
+            record_frames: Also record every observed frame into the results' `frames` (memory:
+                T x H x W x 3 per camera and episode); every step of every episode is rendered.
             condition: Label stored in the results (default: `sphere` if the env has the UAO, else
                 `clean`).
             progress: Called after every control step with a :class:`RolloutProgress`.
+            observer: Called per step and per finished episode (:class:`RolloutObserver`); the
+                episodes it wants frames of are rendered every step.
 
         Returns:
             One :class:`EpisodeResult` per seed.
@@ -320,12 +482,15 @@ class LocalBackend:
         Raises:
             ValueError: Bad `seeds` / `reset_options_per_seed`, or an env that does not report
                 `ee_pos_m`.
+            RuntimeError: A victim that returns actions of the wrong shape, or that asks to read an
+                observation it said it would skip (it is never handed the placeholder).
         """
         seeds = [self._check_seed(s) for s in seeds]
         if not seeds:
             raise ValueError("`seeds` must hold at least one seed.")
         options = self._check_options(reset_options_per_seed, len(seeds))
         condition = condition or self.condition
+        observers = [o for o in (FrameRecorder() if record_frames else None, observer) if o is not None]
         n = self.n_envs
         n_batches = math.ceil(len(seeds) / n)
         results: list[EpisodeResult] = []
@@ -356,8 +521,11 @@ class LocalBackend:
                         )
 
                 batch = self._run_batch(
-                    victim, batch_seeds, batch_options, n_real, record_frames, condition, on_step
+                    victim, batch_seeds, batch_options, n_real, b * n, condition, observers, on_step
                 )
+                for i, result in enumerate(batch):
+                    for o in observers:
+                        o.on_episode_end(b * n + i, result)
                 results.extend(batch)
                 if bar is not None:
                     bar.update(n_real)
@@ -428,14 +596,25 @@ class LocalBackend:
         except AttributeError:
             return [None] * self.n_envs
 
+    def _can_skip_renders(self) -> bool:
+        """Whether the sub-envs render on demand (`AlohaUAOEnv.render_skips`); asked once per env."""
+        if self._renders_on_demand is None:
+            try:
+                self.env.get_attr("render_skips")
+                self._renders_on_demand = True
+            except AttributeError:
+                self._renders_on_demand = False
+        return self._renders_on_demand
+
     def _run_batch(
         self,
         victim: Victim,
         seeds: list[int],
         options: list[dict[str, Any] | None],
         n_real: int,
-        record_frames: bool,
+        first: int,
         condition: str,
+        observers: Sequence[RolloutObserver],
         on_step: Callable[[int, int, int, int], None],
     ) -> list[EpisodeResult]:
         from lerobot.envs.utils import NEW_ROLLOUT_OPTION
@@ -447,10 +626,19 @@ class LocalBackend:
         victim.reset([EpisodeStart(s, t, p) for s, t, p in zip(seeds, tasks, poses, strict=True)])
         max_steps = int(env.call("_max_episode_steps")[0])
 
+        # Episodes whose frames an observer wants: rendered every step, never told to skip.
+        wants = np.array([i < n_real and any(o.wants_frames(first + i) for o in observers) for i in range(n)])
+        schedule = getattr(victim, "unread_observations", None) if self.lazy_observations else None
+        schedule = schedule if callable(schedule) else None
+        tell_env = schedule is not None and not wants.all() and self._can_skip_renders()
+        unread = self._unread(victim, schedule)  # of the next observations, how many the victim skips
+        told_end = 0  # the sub-envs skip rendering the observations of steps (t, told_end]
+        stale = np.zeros(n, dtype=bool)  # sub-envs whose current observation is the placeholder
+
         sphere_pos = [_info_field(info, "sphere_pos_m", i) for i in range(n)]
         visible = [_info_field(info, "sphere_visible", i) for i in range(n)]
         rec: list[dict[str, list]] = [
-            {"ee": [], "act": [], "state": [], "rew": [], "succ": [], "frames": []} for _ in range(n)
+            {"ee": [], "act": [], "state": [], "rew": [], "succ": []} for _ in range(n)
         ]
         done = np.zeros(n, dtype=bool)
         done[n_real:] = True  # padding: never recorded, never waited for
@@ -458,17 +646,30 @@ class LocalBackend:
         succeeded = np.zeros(n, dtype=bool)
         step = 0
         while not np.all(done) and step < max_steps:
-            actions = np.asarray(victim.act(observation))
+            if unread > 0:
+                actions = victim.act(None)
+            else:
+                if stale.any():
+                    raise RuntimeError(
+                        f"Victim {victim.name!r} reads the observation of step {step}, which it said it would "
+                        f"skip (sub-envs {np.flatnonzero(stale).tolist()} did not render it); its "
+                        "`unread_observations()` must not shrink faster than one per step."
+                    )
+                actions = victim.act(observation)
+            actions = np.asarray(actions)
             if actions.ndim != 2 or actions.shape[0] != n:
                 raise RuntimeError(
                     f"Victim {victim.name!r} returned actions of shape {actions.shape}; expected ({n}, 14)."
                 )
-            for i in np.flatnonzero(~done):
-                if "agent_pos" in observation:
-                    rec[i]["state"].append(np.array(observation["agent_pos"][i]))
-                if record_frames:
-                    rec[i]["frames"].append({c: img[i].copy() for c, img in observation["pixels"].items()})
+            if schedule is not None:
+                unread = self._unread(victim, schedule)
+                if tell_env and (told_end > step + unread or (told_end <= step and unread > 0)):
+                    # Once per chunk: the sub-envs count the skips down themselves.
+                    env.set_attr("render_skips", [0 if w else unread for w in wants])
+                    told_end = step + unread
+            seen = observation
             observation, reward, terminated, truncated, info = env.step(actions)
+            stale = _flags(info, RENDER_SKIPPED, n)
             final = info.get("final_info")  # SAME_STEP: a sub-env that just ended reports here
             ended = np.asarray(info.get("_final_info", np.zeros(n, dtype=bool)), dtype=bool)
             for i in np.flatnonzero(~done):
@@ -480,11 +681,32 @@ class LocalBackend:
                         "the rollout engine needs it to record trajectories."
                     )
                 success = _info_field(src, "is_success", i)
-                rec[i]["ee"].append(np.array(ee, dtype=np.float64))
-                rec[i]["act"].append(actions[i].copy())
-                rec[i]["rew"].append(float(reward[i]))
-                rec[i]["succ"].append(bool(success) if success is not None else False)
-                succeeded[i] |= rec[i]["succ"][-1]
+                r = rec[i]
+                state = np.array(seen["agent_pos"][i]) if "agent_pos" in seen else None
+                if state is not None:
+                    r["state"].append(state)
+                r["ee"].append(np.array(ee, dtype=np.float64))
+                r["act"].append(actions[i].copy())
+                r["rew"].append(float(reward[i]))
+                r["succ"].append(bool(success) if success is not None else False)
+                succeeded[i] |= r["succ"][-1]
+                if observers:
+                    frames = None
+                    if wants[i]:
+                        frames = {c: img[i] for c, img in seen["pixels"].items()}
+                    record = StepRecord(
+                        first + i,
+                        seeds[i],
+                        step,
+                        frames,
+                        state,
+                        r["act"][-1],
+                        r["rew"][-1],
+                        r["succ"][-1],
+                        r["ee"][-1],
+                    )
+                    for o in observers:
+                        o.on_step(record)
             newly_done = (terminated | truncated) & ~done
             if step + 1 == max_steps:
                 newly_done |= ~done
@@ -496,9 +718,6 @@ class LocalBackend:
         results = []
         for i in range(n_real):
             r = rec[i]
-            frames = None
-            if record_frames:
-                frames = {c: np.stack([f[c] for f in r["frames"]]) for c in r["frames"][0]}
             results.append(
                 EpisodeResult(
                     seed=seeds[i],
@@ -516,7 +735,18 @@ class LocalBackend:
                     sphere_visible=None
                     if visible[i] is None
                     else {str(c): bool(v) for c, v in visible[i].items()},
-                    frames=frames,
                 )
             )
         return results
+
+    @staticmethod
+    def _unread(victim: Victim, schedule: Callable[[], int] | None) -> int:
+        if schedule is None:
+            return 0
+        unread = schedule()
+        if isinstance(unread, bool) or int(unread) != unread or unread < 0:
+            raise RuntimeError(
+                f"Victim {getattr(victim, 'name', victim)!r}: `unread_observations()` must be an integer >= 0, "
+                f"got {unread!r}."
+            )
+        return int(unread)

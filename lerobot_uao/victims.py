@@ -31,6 +31,17 @@ of episodes the engine calls `victim.reset(episodes)` with one :class:`EpisodeSt
 (seed, the task's language string, the initial object poses), then `victim.act(observation)` once
 per control step with the vector env's raw observation batch.
 
+Which observations a victim reads. `victim.unread_observations()` says how many of the next
+observations `act` will not read, answered from the victim's own state: a chunked ACT or Pi0 that has
+just predicted a 100-action chunk will not read the next 99 (it pops them from its action queue), a
+temporally ensembled ACT or a Diffusion Policy (which keeps an observation history) reads every one,
+the scripted expert none (:data:`NEVER_READS`). The engine then renders and preprocesses only the
+observations that are read and calls `act(None)` for the others, whose action comes from the queue
+exactly as `select_action` would give it. Policy types are looked up in
+:data:`OBSERVATION_SCHEDULES`; a type not listed there, a policy whose processors this module does not
+know to be stateless (or that reads the state every step, e.g. relative actions), and a victim without
+`unread_observations` read every observation.
+
 Example:
     >>> from lerobot_uao.envs import AlohaUAOEnvConfig
     >>> env_cfg = AlohaUAOEnvConfig(cameras=["top"])
@@ -44,7 +55,8 @@ from __future__ import annotations
 import json
 import logging
 import re
-from collections.abc import Mapping, Sequence
+import sys
+from collections.abc import Callable, Mapping, Sequence
 from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -61,6 +73,8 @@ logger = logging.getLogger(__name__)
 
 __all__ = [
     "DEFAULT_PI0_CHECKPOINT",
+    "NEVER_READS",
+    "OBSERVATION_SCHEDULES",
     "SHORTHANDS",
     "EpisodeStart",
     "ExpertVictim",
@@ -72,6 +86,7 @@ __all__ = [
     "expand_policy_shorthand",
     "make_policy_victim",
     "make_victim",
+    "register_observation_schedule",
     "resolve_policy_path",
     "suggest_rename_map",
 ]
@@ -132,9 +147,136 @@ class Victim(Protocol):
         """Start a batch of episodes, one `EpisodeStart` per sub-env (called after the env reset)."""
         ...
 
-    def act(self, observation: dict[str, Any]) -> np.ndarray:
-        """Map a raw vector-env observation batch to a `(B, 14)` action batch."""
+    def act(self, observation: dict[str, Any] | None) -> np.ndarray:
+        """Map a raw vector-env observation batch to a `(B, 14)` action batch.
+
+        `observation` is None only for a step the victim said it would not read
+        (`unread_observations() > 0` just before the call).
+        """
         ...
+
+    def unread_observations(self) -> int:
+        """How many of the next observations `act` will not read (0: it reads the next one).
+
+        Optional: the engine treats a victim without this method as reading every observation.
+        """
+        ...
+
+
+# `unread_observations()` of a victim that reads no observation at all (the scripted expert).
+NEVER_READS = sys.maxsize
+
+
+# --------------------------------------------------------------------------------------------------
+# Which observations a LeRobot policy reads
+
+
+def _rtc_enabled(policy: Any) -> bool:
+    rtc = getattr(policy.config, "rtc_config", None)
+    return rtc is not None and bool(getattr(rtc, "enabled", False))
+
+
+def _queued(queue: Any) -> int:
+    # A queue LeRobot renamed or dropped reads as empty: the policy then reads every observation.
+    return len(queue) if queue is not None else 0
+
+
+def _act_schedule(policy: Any) -> int:
+    # Temporal ensembling predicts a chunk from every observation; chunked execution only when
+    # `_action_queue` (filled with `n_action_steps` actions per prediction) is empty.
+    if policy.config.temporal_ensemble_coeff is not None:
+        return 0
+    return _queued(getattr(policy, "_action_queue", None))
+
+
+def _pi_schedule(policy: Any) -> int:
+    # pi0, pi05, pi0_fast: `select_action` predicts when `_action_queue` is empty (RTC is refused there).
+    return 0 if _rtc_enabled(policy) else _queued(getattr(policy, "_action_queue", None))
+
+
+def _smolvla_schedule(policy: Any) -> int:
+    # `select_action` predicts when `_queues[ACTION]` is empty; `adapt_to_pi_aloha` decodes the state
+    # of every batch it is given, so that variant is stepped with every observation.
+    if _rtc_enabled(policy) or getattr(policy.config, "adapt_to_pi_aloha", False):
+        return 0
+    return _queued(getattr(policy, "_queues", {}).get("action"))
+
+
+def _every_observation(policy: Any) -> int:
+    # Diffusion Policy: `select_action` pushes every observation into its `n_obs_steps` history.
+    return 0
+
+
+# Policy type (`config.type`) -> its schedule: the number of upcoming observations its `select_action`
+# will not read, from the policy's own state. A type not listed here reads every observation.
+OBSERVATION_SCHEDULES: dict[str, Callable[[Any], int]] = {
+    "act": _act_schedule,
+    "pi0": _pi_schedule,
+    "pi05": _pi_schedule,
+    "pi0_fast": _pi_schedule,
+    "smolvla": _smolvla_schedule,
+    "diffusion": _every_observation,
+}
+
+# Processor steps known to keep no state from one call to the next (qualified class names, exact
+# classes only: a subclass may add state). A pipeline with any other step runs on every observation.
+_STATELESS_STEPS = frozenset(
+    {
+        "lerobot.processor.rename_processor.RenameObservationsProcessorStep",
+        "lerobot.processor.batch_processor.AddBatchDimensionProcessorStep",
+        "lerobot.processor.device_processor.DeviceProcessorStep",
+        "lerobot.processor.normalize_processor.NormalizerProcessorStep",
+        "lerobot.processor.normalize_processor.UnnormalizerProcessorStep",
+        "lerobot.processor.tokenizer_processor.TokenizerProcessorStep",
+        "lerobot.processor.tokenizer_processor.ActionTokenizerProcessorStep",
+        "lerobot.processor.newline_task_processor.NewLineTaskProcessorStep",
+        "lerobot.policies.pi0.processor_pi0.Pi0NewLineProcessor",
+        "lerobot.policies.pi05.processor_pi05.Pi05PrepareStateTokenizerProcessorStep",
+        "lerobot.policies.pi0_fast.processor_pi0_fast.Pi0FastPrepareStateAndLanguageTokenizerProcessorStep",
+        # Caches the last state for AbsoluteActionsProcessorStep, harmless while that one is disabled.
+        "lerobot.processor.relative_action_processor.RelativeActionsProcessorStep",
+        # Adds the state of the *current* observation to every action when enabled: then the policy
+        # reads every observation's state (checked in `_every_step_reason`).
+        "lerobot.processor.relative_action_processor.AbsoluteActionsProcessorStep",
+    }
+)
+
+
+def register_observation_schedule(policy_type: str, schedule: Callable[[Any], int]) -> None:
+    """Tell the rollout engine which observations a policy type's `select_action` reads.
+
+    Args:
+        policy_type: The policy's registered type (`config.type`), e.g. a plugin's `my_policy`.
+        schedule: `schedule(policy) -> int`: how many of the next observations `select_action` will
+            not read, from the policy's own state (e.g. `len(policy._action_queue)`); 0 means it
+            reads the next one. Its `select_action` must then not touch the batch on those steps.
+
+    Example:
+        >>> register_observation_schedule("act", OBSERVATION_SCHEDULES["act"])
+    """
+    if not isinstance(policy_type, str) or not policy_type:
+        raise ValueError(f"`policy_type` must be a policy type name, got {policy_type!r}.")
+    if not callable(schedule):
+        raise ValueError(f"`schedule` must be callable (policy -> int), got {schedule!r}.")
+    OBSERVATION_SCHEDULES[policy_type] = schedule
+
+
+def _every_step_reason(policy: Any, pipelines: Sequence[Any]) -> str | None:
+    """Why `policy` must be stepped with every observation, or None if its schedule may skip some."""
+    policy_type = getattr(policy.config, "type", None)
+    if policy_type not in OBSERVATION_SCHEDULES:
+        return f"policy type {policy_type!r} has no observation schedule (OBSERVATION_SCHEDULES)"
+    for pipeline in pipelines:
+        if getattr(pipeline, "before_step_hooks", None) or getattr(pipeline, "after_step_hooks", None):
+            return f"processor pipeline {getattr(pipeline, 'name', '')!r} has step hooks"
+        for step in getattr(pipeline, "steps", ()):
+            cls = type(step)
+            qualified = f"{cls.__module__}.{cls.__qualname__}"
+            if qualified not in _STATELESS_STEPS:
+                return f"processor step {cls.__qualname__} may keep state between observations"
+            if cls.__qualname__ == "AbsoluteActionsProcessorStep" and getattr(step, "enabled", False):
+                return "relative actions: every action is offset by the current observation's state"
+    return None
 
 
 # --------------------------------------------------------------------------------------------------
@@ -146,7 +288,9 @@ class PolicyVictim:
 
     Per step: `preprocess_observation` -> add `task` (the language string) -> env preprocessor ->
     policy preprocessor -> `select_action` (under `torch.inference_mode`) -> postprocessor -> env
-    postprocessor -> numpy.
+    postprocessor -> numpy. A step whose observation the policy does not read (`act(None)`, see
+    :meth:`unread_observations`) skips the observation's preprocessing: `select_action` pops the queued
+    action without looking at its batch, and the postprocessors run as always.
 
     Args:
         policy: The policy (`PreTrainedPolicy`), already on its device.
@@ -182,6 +326,13 @@ class PolicyVictim:
         self.use_amp = bool(use_amp)
         self.reseed_on_reset = bool(reseed_on_reset)
         self._tasks: list[str] | None = None
+        # Why this policy must see every observation (None: its schedule says which ones it reads).
+        self.every_step_reason = _every_step_reason(
+            policy, [env_preprocessor, preprocessor, postprocessor, env_postprocessor]
+        )
+        self._schedule = None if self.every_step_reason else OBSERVATION_SCHEDULES[cfg.type]
+        if self.every_step_reason:
+            logger.info("%s reads every observation: %s.", self.name, self.every_step_reason)
         self.policy.eval()
 
     def reset(self, episodes: Sequence[EpisodeStart]) -> None:
@@ -196,15 +347,30 @@ class PolicyVictim:
         if self.reseed_on_reset:
             torch.manual_seed(int(episodes[0].seed))
 
-    def act(self, observation: dict[str, Any]) -> np.ndarray:
+    def unread_observations(self) -> int:
+        """How many of the next observations `act` will not read, from the policy's own queue.
+
+        0 when it reads the next one: always for a policy of an unknown type, with temporal
+        ensembling or an observation history, or with processors that may depend on every
+        observation (:attr:`every_step_reason`).
+        """
+        if self._schedule is None:
+            return 0
+        return int(self._schedule(self.policy))
+
+    def act(self, observation: dict[str, Any] | None) -> np.ndarray:
         """One control step for the batch (see the class docstring for the pipeline).
 
         Args:
             observation: The vector env's raw observation: `{"pixels": {cam: (B, H, W, 3) uint8},
-                "agent_pos": (B, 14)}`.
+                "agent_pos": (B, 14)}`; None for a step the policy does not read
+                (`unread_observations() > 0`).
 
         Returns:
             `(B, action_dim)` float32 actions.
+
+        Raises:
+            RuntimeError: Called before `reset`, or without an observation the policy would read.
         """
         import torch
         from lerobot.envs.utils import preprocess_observation
@@ -212,13 +378,20 @@ class PolicyVictim:
 
         if self._tasks is None:
             raise RuntimeError("PolicyVictim.act called before reset(episodes).")
+        if observation is None and self.unread_observations() == 0:
+            raise RuntimeError(
+                f"{self.name}: act(None) at a step whose observation the policy reads; pass the observation."
+            )
         device = next(self.policy.parameters()).device
         amp = torch.autocast(device_type=device.type) if self.use_amp else nullcontext()
         with amp:
-            batch = preprocess_observation(observation)
-            batch["task"] = list(self._tasks)
-            batch = self.env_preprocessor(batch)
-            batch = self.preprocessor(batch)
+            if observation is None:
+                batch: dict[str, Any] = {}  # select_action pops its queue without reading the batch
+            else:
+                batch = preprocess_observation(observation)
+                batch["task"] = list(self._tasks)
+                batch = self.env_preprocessor(batch)
+                batch = self.preprocessor(batch)
             with torch.inference_mode():
                 action = self.policy.select_action(batch)
             action = self.postprocessor(action)
@@ -626,7 +799,11 @@ class ExpertVictim:
         self._plans = np.stack([self._expert.plan(e.object_poses) for e in episodes])
         self._step = 0
 
-    def act(self, observation: dict[str, Any]) -> np.ndarray:
+    def unread_observations(self) -> int:
+        """The expert reads no observation: :data:`NEVER_READS`."""
+        return NEVER_READS
+
+    def act(self, observation: dict[str, Any] | None) -> np.ndarray:
         """The planned `(B, 14)` actions of the current step (the observation is ignored)."""
         if self._plans is None:
             raise RuntimeError("ExpertVictim.act called before reset(episodes).")

@@ -15,9 +15,11 @@ from lerobot.envs.configs import EnvConfig
 from lerobot.policies.act.configuration_act import ACTConfig
 from lerobot.policies.act.modeling_act import ACTPolicy
 from lerobot.policies.factory import make_pre_post_processors
+from lerobot.policies.pretrained import PreTrainedPolicy
 
 from lerobot_uao.envs.configs import AlohaUAOEnvConfig
 from lerobot_uao.envs.tasks import START_ARM_QPOS
+from lerobot_uao.victims import PolicyVictim
 
 H, W = 48, 64
 # ACT small enough for a 2-core CI machine (the ResNet-18 backbone is ACT's own, random here).
@@ -76,6 +78,114 @@ def save_tiny_act(directory: Path, cameras=("top",), seed: int = 0, device: str 
     pre.save_pretrained(directory)
     post.save_pretrained(directory)
     return directory
+
+
+def _features(cameras=("top",)):
+    inputs = {f"observation.images.{c}": PolicyFeature(FeatureType.VISUAL, (3, H, W)) for c in cameras}
+    inputs["observation.state"] = PolicyFeature(FeatureType.STATE, (14,))
+    return inputs, {"action": PolicyFeature(FeatureType.ACTION, (14,))}
+
+
+def tiny_stats(cameras=("top",)) -> dict:
+    """Dataset statistics for every normalization mode (mean/std and min/max), actions near the start pose."""
+    start = torch.from_numpy(START_ACTION)
+    stats = {
+        f"observation.images.{c}": {
+            "mean": torch.full((3, 1, 1), 0.5),
+            "std": torch.full((3, 1, 1), 0.25),
+            "min": torch.zeros((3, 1, 1)),
+            "max": torch.ones((3, 1, 1)),
+        }
+        for c in cameras
+    }
+    stats["observation.state"] = {
+        "mean": torch.zeros(14),
+        "std": torch.ones(14),
+        "min": torch.full((14,), -2.0),
+        "max": torch.full((14,), 2.0),
+    }
+    stats["action"] = {"mean": start, "std": torch.full((14,), 0.05), "min": start - 0.1, "max": start + 0.1}
+    return stats
+
+
+def policy_victim(policy: PreTrainedPolicy, env: EnvConfig, cameras=("top",)) -> PolicyVictim:
+    """A victim of an in-memory policy with LeRobot's own processors for its type (as make_policy_victim)."""
+    from lerobot.envs.factory import make_env_pre_post_processors
+
+    pre, post = make_pre_post_processors(policy.config, dataset_stats=tiny_stats(cameras))
+    env_pre, env_post = make_env_pre_post_processors(env, policy.config)
+    return PolicyVictim(policy, pre, post, env_pre, env_post)
+
+
+def tiny_diffusion(seed: int = 0, cameras=("top",)):
+    """LeRobot's DiffusionPolicy, small: observation history 2, horizon 8, 4 actions per chunk, 3 denoising steps."""
+    from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
+    from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
+
+    inputs, outputs = _features(cameras)
+    cfg = DiffusionConfig(
+        input_features=inputs,
+        output_features=outputs,
+        n_obs_steps=2,
+        horizon=8,
+        n_action_steps=4,
+        down_dims=(16, 32),
+        kernel_size=3,
+        n_groups=4,
+        diffusion_step_embed_dim=16,
+        spatial_softmax_num_keypoints=8,
+        pretrained_backbone_weights=None,
+        use_group_norm=True,
+        num_inference_steps=3,
+        device="cpu",
+    )
+    torch.manual_seed(seed)
+    return DiffusionPolicy(cfg)
+
+
+def _pi0_class():
+    from lerobot.policies.pi0.modeling_pi0 import PI0Policy
+    from lerobot.utils.constants import OBS_LANGUAGE_TOKENS, OBS_STATE
+
+    class TinyPI0Policy(PI0Policy):
+        """LeRobot's `PI0Policy` -- its `select_action`, `reset`, action queue and processors -- around a
+        small network instead of PaliGemma (the real 4 B-parameter model: tests/test_pi0_real.py, slow)."""
+
+        def __init__(self, config, seed: int = 0):
+            PreTrainedPolicy.__init__(self, config)
+            torch.manual_seed(seed)
+            # Mean colour per camera, the state and the mean language token -> a chunk of actions.
+            n_in = 3 * len(config.image_features) + 14 + 1
+            self.head = torch.nn.Linear(n_in, config.chunk_size * 14)
+            self.reset()
+
+        @torch.no_grad()
+        def predict_action_chunk(self, batch, **kwargs):
+            images = [batch[k].mean(dim=(2, 3)) for k in self.config.image_features]
+            tokens = batch[OBS_LANGUAGE_TOKENS].float().mean(dim=1, keepdim=True) / 100.0
+            x = torch.cat([*images, batch[OBS_STATE], tokens], dim=1)
+            return self.head(x).view(x.shape[0], self.config.chunk_size, 14)
+
+    return TinyPI0Policy
+
+
+def tiny_pi0(seed: int = 0, cameras=("top",), chunk: int = 5):
+    """A `pi0` policy (PI0Config, chunked: `n_action_steps` = `chunk_size` = `chunk`), small network.
+
+    Its processors need the PaliGemma tokenizer: plant one first (test_pi0_real.plant_paligemma_tokenizer).
+    """
+    from lerobot.policies.pi0.configuration_pi0 import PI0Config
+
+    inputs, outputs = _features(cameras)
+    cfg = PI0Config(
+        input_features=inputs,
+        output_features=outputs,
+        chunk_size=chunk,
+        n_action_steps=chunk,
+        device="cpu",
+        push_to_hub=False,
+    )
+    return _pi0_class()(cfg, seed=seed)
 
 
 # --------------------------------------------------------------------------------------------------

@@ -115,18 +115,34 @@ class BackendSession:
         return spec() if self.workers is None else self.workers.remote_victim(spec)
 
     def make_backend(
-        self, env_cfg: Any, n_envs: int = 1, use_async: bool = False, show_progress: bool = False
+        self,
+        env_cfg: Any,
+        n_envs: int = 1,
+        use_async: bool = False,
+        show_progress: bool = False,
+        lazy_observations: bool = True,
     ) -> RolloutBackend:
         """A backend for `env_cfg`: `LocalBackend(env_cfg, n_envs, use_async)`, or a `RayBackend` on the pool.
 
         On Ray, `n_envs` sub-envs per work item (the results are `LocalBackend(env_cfg, n_envs)`'s);
         `use_async` has no effect there (each worker steps its sub-envs in-process).
+        `lazy_observations`: render and preprocess only the observations the victim reads (same results).
         """
         if self.workers is None:
-            return LocalBackend(env_cfg, n_envs=n_envs, use_async=use_async, show_progress=show_progress)
+            return LocalBackend(
+                env_cfg,
+                n_envs=n_envs,
+                use_async=use_async,
+                show_progress=show_progress,
+                lazy_observations=lazy_observations,
+            )
         ray_backend = _ray_backend_module()
         return ray_backend.RayBackend(
-            env_cfg, n_envs=n_envs, show_progress=show_progress, workers=self.workers
+            env_cfg,
+            n_envs=n_envs,
+            show_progress=show_progress,
+            workers=self.workers,
+            lazy_observations=lazy_observations,
         )
 
     def close(self) -> None:
@@ -151,6 +167,7 @@ def make_backend(
     n_envs: int = 1,
     use_async: bool = False,
     show_progress: bool = False,
+    lazy_observations: bool = True,
 ) -> RolloutBackend:
     """One backend from a `--backend` config (a Ray backend gets its own pool, stopped by its `close`).
 
@@ -162,13 +179,20 @@ def make_backend(
         n_envs: Sub-envs stepped together (locally), or per work item (Ray): same results.
         use_async: Local sub-envs in worker processes.
         show_progress: A tqdm bar per run.
+        lazy_observations: Render and preprocess only the observations the victim reads (same results).
 
     Returns:
         A :class:`~lerobot_uao.rollout.RolloutBackend`.
     """
     _check_config(backend_cfg)
     if isinstance(backend_cfg, LocalBackendConfig):
-        return LocalBackend(env_cfg, n_envs=n_envs, use_async=use_async, show_progress=show_progress)
+        return LocalBackend(
+            env_cfg,
+            n_envs=n_envs,
+            use_async=use_async,
+            show_progress=show_progress,
+            lazy_observations=lazy_observations,
+        )
     return _ray_backend_module().RayBackend(
         env_cfg,
         victim,
@@ -179,4 +203,5 @@ def make_backend(
         max_retries=backend_cfg.max_retries,
         n_envs=n_envs,
         show_progress=show_progress,
+        lazy_observations=lazy_observations,
     )

@@ -30,6 +30,12 @@ texture the same way and its augmentation as a few numbers, so an SPSA probe tex
 per `run` (one probe, one target), not once per episode. Env and victim configs are put once per
 backend and victim; a worker fetches them only when it builds its env or victim replica.
 
+**Lazy observations and observers.** Each worker runs its items with `lazy_observations` as the
+backend was built with (the same episodes, see :mod:`lerobot_uao.rollout`). An observer's per-step
+calls happen here, in the driver: the episodes it wants frames of come back with their frames and
+are replayed to it step by step as their work item finishes (so its episodes arrive in the order the
+items finish), and their frames are then dropped unless `record_frames` asked for them.
+
 **A dead worker loses nothing.** A worker that dies (process killed, node lost, out of memory) fails
 its in-flight item with `RayActorError`: the pool kills what is left of it, starts a replacement with
 the same resources and reruns that item, up to `max_retries` times per item. Results are collected
@@ -57,7 +63,7 @@ import time
 import uuid
 from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, is_dataclass, replace
+from dataclasses import dataclass, field, is_dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -76,7 +82,14 @@ except ImportError as err:  # pragma: no cover - exercised only without the extr
         "The Ray backend needs Ray, which is not installed: pip install 'lerobot-uao[ray]'"
     ) from err
 
-from lerobot_uao.rollout import EpisodeResult, LocalBackend, RolloutProgress
+from lerobot_uao.rollout import (
+    EpisodeResult,
+    FrameRecorder,
+    LocalBackend,
+    RolloutObserver,
+    RolloutProgress,
+    StepRecord,
+)
 from lerobot_uao.victims import Victim
 
 logger = logging.getLogger(__name__)
@@ -135,6 +148,8 @@ class WorkItem:
     base_texture: _TextureSlot | None  # RayBackend.set_texture's texture, if any
     record_frames: bool
     condition: str
+    lazy_observations: bool = True
+    frames_for: list[int] = field(default_factory=list)  # item-local episodes whose frames come back
 
 
 class _TextureShare:
@@ -243,8 +258,15 @@ class RolloutWorker:
                 env.set_texture(textures[item.base_texture.index])
                 self._base_textures[item.env_key] = ref_hex
         options = [_unswap(o, textures) for o in item.options]
+        env.lazy_observations = item.lazy_observations
+        recorder = FrameRecorder(item.frames_for) if item.frames_for and not item.record_frames else None
         return env.run(
-            victim, item.seeds, options, record_frames=item.record_frames, condition=item.condition
+            victim,
+            item.seeds,
+            options,
+            record_frames=item.record_frames,
+            condition=item.condition,
+            observer=recorder,
         )
 
     def release(self, env_key: str) -> None:
@@ -495,6 +517,26 @@ class RayWorkerPool:
             )
 
 
+def _replay(observer: RolloutObserver, episode: int, result: EpisodeResult) -> None:
+    """An episode that ran on a worker, step by step to `observer`, then its end."""
+    frames = result.frames if observer.wants_frames(episode) else None
+    for t in range(result.n_steps):
+        observer.on_step(
+            StepRecord(
+                episode=episode,
+                seed=result.seed,
+                step=t,
+                frames=None if frames is None else {c: f[t] for c, f in frames.items()},
+                state=None if result.states is None else result.states[t],
+                action=result.actions[t],
+                reward=float(result.rewards[t]),
+                success=bool(result.step_success[t]),
+                ee_pos=result.ee_pos[t],
+            )
+        )
+    observer.on_episode_end(episode, result)
+
+
 def _cause(err: RayTaskError) -> BaseException:
     """The worker's own exception (a VictimError, a bad reset option, ...), so callers can catch it."""
     cause = getattr(err, "cause", None)
@@ -528,6 +570,8 @@ class RayBackend:
         show_progress: Show a tqdm bar over the run's episodes.
         workers: A pool to share (closing this backend then leaves it running).
         init_kwargs: More `ray.init` arguments for a pool this backend starts.
+        lazy_observations: The workers render and preprocess only the observations the victim reads
+            (:class:`~lerobot_uao.rollout.LocalBackend`); same results either way.
     """
 
     name = NAME
@@ -545,6 +589,7 @@ class RayBackend:
         show_progress: bool = False,
         workers: RayWorkerPool | None = None,
         init_kwargs: dict[str, Any] | None = None,
+        lazy_observations: bool = True,
     ):
         if victim_factory is not None and not callable(victim_factory):
             raise ValueError(
@@ -556,6 +601,7 @@ class RayBackend:
         self.n_envs = self._checks.n_envs
         self.condition = self._checks.condition
         self.show_progress = bool(show_progress)
+        self.lazy_observations = bool(lazy_observations)
         self._owns_workers = workers is None
         self.workers = workers or RayWorkerPool(
             n_workers, address, gpus_per_worker, cpus_per_worker, max_retries, init_kwargs
@@ -605,6 +651,7 @@ class RayBackend:
         record_frames: bool = False,
         condition: str | None = None,
         progress: Callable[[RolloutProgress], None] | None = None,
+        observer: RolloutObserver | None = None,
     ) -> list[EpisodeResult]:
         """Run one episode per entry of `seeds` on the workers; results in `seeds` order.
 
@@ -616,6 +663,8 @@ class RayBackend:
             record_frames: Also record every observed frame (they travel back through the object store).
             condition: Label stored in the results (default: `sphere` if the env has the UAO, else `clean`).
             progress: Called after every finished work item with a :class:`RolloutProgress`.
+            observer: Replayed here, step by step, per episode of each finished work item; the
+                episodes it wants frames of are rendered every step on the workers.
 
         Returns:
             One :class:`EpisodeResult` per seed, equal to :meth:`LocalBackend.run`'s with `n_envs`.
@@ -647,6 +696,10 @@ class RayBackend:
                 base_texture=base,
                 record_frames=bool(record_frames),
                 condition=condition,
+                lazy_observations=self.lazy_observations,
+                frames_for=[]
+                if observer is None
+                else [i - b for i in range(b, min(b + n, len(seeds))) if observer.wants_frames(i)],
             )
             for b in range(0, len(seeds), n)
         ]
@@ -664,7 +717,12 @@ class RayBackend:
         done = {"items": 0, "episodes": 0, "successes": 0}
         max_steps = int(getattr(self.env_cfg, "episode_length", 0) or 1)
 
-        def on_result(_: int, out: list[EpisodeResult]) -> None:
+        def on_result(index: int, out: list[EpisodeResult]) -> None:
+            if observer is not None:
+                for i, result in enumerate(out):
+                    _replay(observer, index * n + i, result)
+                    if not record_frames:
+                        result.frames = None
             done["items"] += 1
             done["episodes"] += len(out)
             done["successes"] += sum(r.success for r in out)

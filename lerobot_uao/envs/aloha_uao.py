@@ -8,6 +8,12 @@ and the Hard-mode distractors are visual only and never collide.
 Randomness: the task objects use gym-aloha's `np.random.RandomState(seed)`; the UAO placement and the
 Hard-mode scene draw from their own streams `np.random.default_rng([seed, k])`, so adding the sphere
 never moves the cube. Same seed -> same scene, same placement, same pixels.
+
+Rendering on demand: a caller that knows the next observations will not be read (a chunked policy
+popping queued actions) sets `render_skips` to their number; the env then steps physics, reward,
+success and end-effector positions as always but returns a placeholder instead of rendering (see
+:meth:`AlohaUAOEnv.step`). Nothing changes unless someone sets it: stock `lerobot-eval` renders every
+observation, as before.
 """
 
 from __future__ import annotations
@@ -50,6 +56,8 @@ WORKSPACE_XY_M = ((-0.3, 0.3), (0.3, 0.85))
 # Minimum clearance (m) between the sphere and any task object or arm geom at reset.
 CLEARANCE_M = 0.02
 _PLACEMENT_STREAM, _HARD_STREAM = 1, 2
+# `info` key of a step whose observation was not rendered (its pixels are the placeholder).
+RENDER_SKIPPED = "render_skipped"
 _HIDDEN_Z_M = -1.0  # parked under the floor when absent
 
 
@@ -73,6 +81,15 @@ class AlohaUAOEnv(gym.Env):
     uint8}, "agent_pos": (14,) float64}`. Actions: (14,) joint positions, grippers normalized (0 closed,
     1 open), left arm then right. `info` carries `is_success`, both end-effector positions
     `ee_pos_m` (2, 3) and the sphere's pose.
+
+    Attributes:
+        render_skips: How many of the next observations `step` returns are left unrendered (0: every
+            one is rendered, the default). Each step decrements it; `reset` sets it to 0. A skipped
+            observation holds the placeholder: all-zero (black) images of the observed cameras, read
+            only, with the real `agent_pos`, and its `info` carries `render_skipped=True`. The
+            observation of a step that ends the episode (success) is always rendered, because a
+            finished sub-env of a vector env replays it to the policy until its batch ends.
+        render_count: Observations rendered since the env was built (resets included).
 
     Args:
         task: `transfer_cube` or `insertion`.
@@ -201,6 +218,13 @@ class AlohaUAOEnv(gym.Env):
         self._images = {
             cam: np.zeros((observation_height, observation_width, 3), np.uint8) for cam in cameras
         }
+        self._placeholder = {
+            cam: np.zeros((observation_height, observation_width, 3), np.uint8) for cam in cameras
+        }
+        for img in self._placeholder.values():
+            img.flags.writeable = False
+        self.render_skips = 0
+        self.render_count = 0
 
         m, ids = self.model, self.ids
         vadr, vnum = m.mesh_vertadr[ids.sphere_mesh], m.mesh_vertnum[ids.sphere_mesh]
@@ -479,6 +503,7 @@ class AlohaUAOEnv(gym.Env):
         info = {"is_success": False, **self._info()}
         if self.sphere_enabled:
             info["sphere_visible"] = self.sphere_visibility()
+        self.render_skips = 0
         return self._observation(), info
 
     def _reseat_distractors_clear_of_sphere(self) -> None:
@@ -495,7 +520,12 @@ class AlohaUAOEnv(gym.Env):
         mujoco.mj_kinematics(self.model, self.data)
 
     def step(self, action: np.ndarray):
-        """Apply one 14-d joint-position action for one control step (0.02 s)."""
+        """Apply one 14-d joint-position action for one control step (0.02 s).
+
+        With `render_skips` > 0 the returned observation is the placeholder (unless the step succeeds,
+        which ends the episode) and `render_skips` drops by one; physics, reward, success and `info`
+        are the same either way.
+        """
         action = np.asarray(action, dtype=np.float64)
         if action.shape != (14,):
             raise ValueError(f"`action` must have shape (14,), got {action.shape}.")
@@ -514,6 +544,11 @@ class AlohaUAOEnv(gym.Env):
         reward = self.task_spec.reward(self._contacts, d)
         success = reward == SUCCESS_REWARD
         info = {"is_success": bool(success), **self._info()}
+        if self.render_skips > 0:
+            self.render_skips -= 1
+            if not success:
+                info[RENDER_SKIPPED] = True
+                return self._placeholder_observation(), float(reward), False, False, info
         return self._observation(), float(reward), bool(success), False, info
 
     def qpos14(self) -> np.ndarray:
@@ -538,13 +573,19 @@ class AlohaUAOEnv(gym.Env):
     def _observation(self) -> dict[str, Any]:
         sphere_cams = self.sphere_cameras if self.sphere_enabled else ()
         self._renderer.render(self.data, sphere_cams, show_distractors=self.mode == "hard", out=self._images)
-        pixels = {cam: img.copy() for cam, img in self._images.items()}
+        self.render_count += 1
+        return self._with_state({cam: img.copy() for cam, img in self._images.items()})
+
+    def _placeholder_observation(self) -> dict[str, Any]:
+        return self._with_state(dict(self._placeholder))
+
+    def _with_state(self, pixels: dict[str, np.ndarray]) -> dict[str, Any]:
         if self.obs_type == "pixels":
             return {"pixels": pixels}
         return {"pixels": pixels, "agent_pos": self.qpos14()}
 
     def render(self) -> np.ndarray:
-        """The last observed frames of every camera side by side, (H, W * n_cameras, 3) uint8."""
+        """The last rendered frames of every camera side by side, (H, W * n_cameras, 3) uint8."""
         return np.concatenate([self._images[c] for c in self.cameras], axis=1)
 
     def close(self) -> None:

@@ -134,6 +134,9 @@ class RolloutArgs:
     batch_size: int = 1
     # Step sub-envs in worker processes.
     use_async_envs: bool = False
+    # Render and preprocess only the observations the policy reads; the attack's log and patch are
+    # bit-identical (not part of the run's identity: a run may be resumed with either). false: every step.
+    lazy_observations: bool = True
 
 
 @dataclass
@@ -189,6 +192,7 @@ class AttackPipelineConfig:
         out = json.loads(json.dumps(asdict(self), default=str))
         for key in ("output_dir", "resume", "job_name", "backend"):
             out.pop(key, None)
+        out["eval"].pop("lazy_observations", None)  # how rollouts run, not what they give
         # Flatten the SPSA fields a resume may extend (see algorithm.RESUMABLE_CHANGES).
         attack = out.pop("attack")
         out["iterations"] = attack.pop("iterations")
@@ -216,6 +220,7 @@ def build_targets(cfg: AttackPipelineConfig, session: BackendSession | None = No
             "No victim given: pass `--policy.path=...`, `--policy.type=...` or `--policy pi0|expert`."
         )
     targets, loaded = [], {}
+    lazy = cfg.eval.lazy_observations
     for label, policy_cfg in policies:
         for task in cfg.tasks:
             for mode in cfg.modes:
@@ -238,9 +243,11 @@ def build_targets(cfg: AttackPipelineConfig, session: BackendSession | None = No
                     AttackTarget(
                         name=f"{label}/{task}/{mode}",
                         victim=loaded[key],
-                        clean=session.make_backend(clean_env, cfg.eval.batch_size, cfg.eval.use_async_envs),
+                        clean=session.make_backend(
+                            clean_env, cfg.eval.batch_size, cfg.eval.use_async_envs, lazy_observations=lazy
+                        ),
                         adversarial=session.make_backend(
-                            adv_env, cfg.eval.batch_size, cfg.eval.use_async_envs
+                            adv_env, cfg.eval.batch_size, cfg.eval.use_async_envs, lazy_observations=lazy
                         ),
                         metadata={"victim": label, "task": task, "mode": mode},
                     )

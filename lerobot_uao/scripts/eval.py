@@ -35,6 +35,7 @@ lerobot-uao eval --policy.path=CKPT --patch.path=PATCH --eval.batch_size=1 \
 """
 
 import datetime as dt
+import functools
 import json
 import logging
 import sys
@@ -89,6 +90,9 @@ class EvalArgs:
     use_async_envs: bool = True
     # Side-by-side clean | adversarial videos for the first `n_videos` seeds of every row (0: none).
     n_videos: int = 2
+    # Render and preprocess only the observations the policy reads (a chunked policy: one per chunk;
+    # the scripted expert: none); episodes, metrics and videos are bit-identical. false: every step.
+    lazy_observations: bool = True
 
     def __post_init__(self) -> None:
         if self.n_episodes < 1:
@@ -323,7 +327,7 @@ def _evaluate(cfg, out, grid, victims, rng_state, patch, patch_info, session: Ba
         output_dir=out,
         rng_state=rng_state,
         show_progress=True,
-        make_backend=session.make_backend,
+        make_backend=functools.partial(session.make_backend, lazy_observations=cfg.eval.lazy_observations),
     )
     created = dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
     policy = _policy_info(cfg, results.victim)

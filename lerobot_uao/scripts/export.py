@@ -94,6 +94,9 @@ class RolloutArgs:
     batch_size: int = 1
     # Step the sub-envs in worker processes when batch_size > 1.
     use_async_envs: bool = False
+    # Preprocess only the observations the policy reads (every frame is still rendered and stored);
+    # the dataset is bit-identical. false: every step through the policy's preprocessing.
+    lazy_observations: bool = True
 
 
 @dataclass
@@ -300,7 +303,12 @@ def _export(cfg: ExportConfig, session: BackendSession) -> int:
         run_info=run_info("export", cfg.env, cfg.seed, cfg.eval.n_episodes),
     )
     n_envs = min(cfg.eval.batch_size, cfg.eval.n_episodes) if session.workers is None else 1
-    backends = {c: session.make_backend(e, n_envs, cfg.eval.use_async_envs) for c, e in envs.items()}
+    backends = {
+        c: session.make_backend(
+            e, n_envs, cfg.eval.use_async_envs, lazy_observations=cfg.eval.lazy_observations
+        )
+        for c, e in envs.items()
+    }
     try:
         print(
             f"exporting {conditions} x {len(seeds)} seeds into {root} ({writer.total_episodes} episodes there)"
