@@ -11,11 +11,12 @@ Pairing: an episode is a function of its seed (object poses, UAO placement, Hard
 clean and a UAO run of the same seeds start from identical states and every comparison is paired.
 
 Lazy observations (`lazy_observations=True`, the default). A chunked policy reads one observation per
-action chunk: the shipped ACT victims 4 of a 400-step episode's 400. Before each step the engine asks
+action chunk (the shipped ACT victims read 4 of a 400-step episode's 400). Before each step the engine asks
 the victim how many of the next observations it will not read (`victim.unread_observations()`, see
 :mod:`lerobot_uao.victims`) and hands it `None` instead of those, so neither LeRobot's preprocessing
 nor the policy touches them; and it tells each sub-env, once per chunk (`set_attr("render_skips", k)`:
-one round trip to the async workers per chunk, not per step), not to render the next `k`. A skipped
+one round trip to the async workers per chunk, not per step), not to render the next `k` (after the
+batch's last read, and for a victim that reads nothing, the rest of the episode). A skipped
 observation is `AlohaUAOEnv`'s placeholder (black images, the real state, `info["render_skipped"]`);
 the engine checks before every `act` that reads that no sub-env's observation is one, so a
 placeholder never reaches a policy. Physics, rewards, successes and end-effector positions do not
@@ -56,8 +57,8 @@ import gymnasium as gym
 import numpy as np
 
 import lerobot_uao.envs  # noqa: F401  (registers the gym id in this and in worker processes)
-from lerobot_uao.envs.aloha_uao import RENDER_SKIPPED, RESET_OPTIONS
-from lerobot_uao.victims import EpisodeStart, Victim
+from lerobot_uao.envs.aloha_uao import RENDER_SKIPPED, RESET_OPTIONS, SKIP_ALL
+from lerobot_uao.victims import NEVER_READS, EpisodeStart, Victim
 
 __all__ = [
     "RESET_OPTION_KEYS",
@@ -620,20 +621,31 @@ class LocalBackend:
         from lerobot.envs.utils import NEW_ROLLOUT_OPTION
 
         env, n = self.env, self.n_envs
-        env.set_attr("next_reset_options", [dict(o) if o else None for o in options])
-        observation, info = env.reset(seed=seeds, options={NEW_ROLLOUT_OPTION: True})
-        tasks, poses = self._tasks(), self._object_poses()
-        victim.reset([EpisodeStart(s, t, p) for s, t, p in zip(seeds, tasks, poses, strict=True)])
-        max_steps = int(env.call("_max_episode_steps")[0])
-
         # Episodes whose frames an observer wants: rendered every step, never told to skip.
         wants = np.array([i < n_real and any(o.wants_frames(first + i) for o in observers) for i in range(n)])
         schedule = getattr(victim, "unread_observations", None) if self.lazy_observations else None
         schedule = schedule if callable(schedule) else None
         tell_env = schedule is not None and not wants.all() and self._can_skip_renders()
+        # A victim that reads nothing (asked before the reset: a promise for the whole batch) gets no
+        # frame rendered at all, the reset's included.
+        reads_none = tell_env and self._unread(victim, schedule) >= NEVER_READS
+        reset_options = []
+        for o, w in zip(options, wants, strict=True):
+            o = dict(o) if o else {}
+            if reads_none and not w:
+                o["render_skips"] = SKIP_ALL
+            reset_options.append(o or None)
+        env.set_attr("next_reset_options", reset_options)
+        observation, info = env.reset(seed=seeds, options={NEW_ROLLOUT_OPTION: True})
+        tasks, poses = self._tasks(), self._object_poses()
+        victim.reset([EpisodeStart(s, t, p) for s, t, p in zip(seeds, tasks, poses, strict=True)])
+        max_steps = int(env.call("_max_episode_steps")[0])
+
         unread = self._unread(victim, schedule)  # of the next observations, how many the victim skips
-        told_end = 0  # the sub-envs skip rendering the observations of steps (t, told_end]
-        stale = np.zeros(n, dtype=bool)  # sub-envs whose current observation is the placeholder
+        told_end = (
+            NEVER_READS if reads_none else 0
+        )  # the sub-envs skip the observations of steps (t, told_end]
+        stale = _flags(info, RENDER_SKIPPED, n)  # sub-envs whose current observation is the placeholder
 
         sphere_pos = [_info_field(info, "sphere_pos_m", i) for i in range(n)]
         visible = [_info_field(info, "sphere_visible", i) for i in range(n)]
@@ -664,8 +676,10 @@ class LocalBackend:
             if schedule is not None:
                 unread = self._unread(victim, schedule)
                 if tell_env and (told_end > step + unread or (told_end <= step and unread > 0)):
-                    # Once per chunk: the sub-envs count the skips down themselves.
-                    env.set_attr("render_skips", [0 if w else unread for w in wants])
+                    # Once per chunk: the sub-envs count the skips down themselves. No read left in
+                    # the batch: nothing more to render, not even a success (no one will look at it).
+                    skips = SKIP_ALL if step + unread + 1 >= max_steps else unread
+                    env.set_attr("render_skips", [0 if w else skips for w in wants])
                     told_end = step + unread
             seen = observation
             observation, reward, terminated, truncated, info = env.step(actions)

@@ -158,7 +158,10 @@ class Victim(Protocol):
     def unread_observations(self) -> int:
         """How many of the next observations `act` will not read (0: it reads the next one).
 
-        Optional: the engine treats a victim without this method as reading every observation.
+        Optional: the engine treats a victim without this method as reading every observation. It is
+        also asked once before each batch's `reset`: :data:`NEVER_READS` then promises that the victim
+        reads nothing in that batch (not even the reset observation is rendered); any other answer
+        given before `reset` is ignored.
         """
         ...
 
@@ -273,8 +276,8 @@ def _every_step_reason(policy: Any, pipelines: Sequence[Any]) -> str | None:
             cls = type(step)
             qualified = f"{cls.__module__}.{cls.__qualname__}"
             if qualified not in _STATELESS_STEPS:
-                return f"processor step {cls.__qualname__} may keep state between observations"
-            if cls.__qualname__ == "AbsoluteActionsProcessorStep" and getattr(step, "enabled", False):
+                return f"processor step {cls.__name__} may keep state between observations"
+            if cls.__name__ == "AbsoluteActionsProcessorStep" and getattr(step, "enabled", False):
                 return "relative actions: every action is offset by the current observation's state"
     return None
 

@@ -334,3 +334,34 @@ def test_bad_run_arguments():
         run_evaluation(cfg, victim, grid, [0], n_videos=1)
     with pytest.raises(ValueError, match=r"`victims` has no victim for tasks \['transfer_cube'\]"):
         run_evaluation(cfg, {"insertion": victim}, grid, [0])
+
+
+def test_videos_come_from_the_scored_runs_and_lazy_observations_change_no_record(act_ckpt, tmp_path):
+    cfg = env_cfg(episode_length=8)
+    victim = make_policy_victim(resolve_policy_path(act_ckpt), cfg)
+    grid = study_grid(["transfer_cube"], ["easy"], ["clean", "random"], cameras=cfg.cameras)
+    simulated, rows = [], {}
+
+    def counting(lazy):
+        def make(env, n_envs, use_async):
+            backend = LocalBackend(env, n_envs, use_async, lazy_observations=lazy)
+            run = backend.run
+            backend.run = lambda victim, seeds, *a, **k: (
+                simulated.append(len(seeds)) or run(victim, seeds, *a, **k)
+            )
+            return backend
+
+        return make
+
+    for lazy in (True, False):
+        simulated.clear()
+        out = tmp_path / f"lazy_{lazy}"
+        results = run_evaluation(
+            cfg, victim, grid, [0, 1, 2], n_envs=2, n_videos=2, output_dir=out, make_backend=counting(lazy)
+        )
+        assert simulated == [3, 3]  # clean, random: each episode once, the videos' included
+        (row,) = results.rows
+        assert [(v.seed, v.reproduced) for v in row.videos] == [(0, True), (1, True)]
+        assert all((out / v.path).stat().st_size > 0 for v in row.videos)
+        rows[lazy] = {k: v for k, v in row.to_json().items() if not k.endswith("wall_s")}
+    assert rows[True] == rows[False]

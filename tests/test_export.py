@@ -367,3 +367,19 @@ def test_a_refused_open_leaves_no_work_directory(tmp_path):
     with pytest.raises(ex.DatasetExportError):
         _open(tmp_path / "notes", resume=True)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["notes"]
+
+
+def test_frame_spool_streams_the_frames_the_in_memory_recorder_keeps(tmp_path):
+    from lerobot_uao.export import FrameSpool
+
+    _, cfg = _envs(cameras=("top",), episode_length=6)
+    victim = make_victim(VictimConfig(name="expert"), cfg)
+    with LocalBackend(cfg, n_envs=2) as backend:
+        in_memory = backend.run(victim, [0, 1, 2], record_frames=True)
+        spool = FrameSpool(tmp_path / "spool")
+        on_disk = backend.run(victim, [0, 1, 2], observer=spool)
+    assert sorted(p.name for p in spool.directory.iterdir()) == [f"episode{i:06d}-top.u8" for i in range(3)]
+    for m, d in zip(in_memory, on_disk, strict=True):
+        assert isinstance(d.frames["top"], np.memmap) and not d.frames["top"].flags.writeable
+        np.testing.assert_array_equal(d.frames["top"], m.frames["top"])
+        np.testing.assert_array_equal(d.actions, m.actions)

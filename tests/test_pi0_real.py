@@ -1,5 +1,9 @@
 """LeRobot's real `PI0Policy` runs full action chunks in `aloha_uao` with the sphere, fully offline.
 
+The rollout is the default one, with lazy observations: the test checks that the real Pi0's action
+queue is what the engine reads (observations 0 and `CHUNK` only, the only two rendered); their
+equality with the every-step path is tested on a small Pi0-family policy (tests/test_rollout.py).
+
 What runs: the default Pi0 (PaliGemma `gemma_2b` + `gemma_300m` action expert, 4.03 B parameters,
 LeRobot's own construction, random weights, `dtype=bfloat16`), built by
 `lerobot_uao.victims.make_victim` from a `--policy.type=pi0` config and stepped by
@@ -112,17 +116,23 @@ def _vm_hwm_gb() -> float:
 
 
 class _TimedVictim:
-    """Delegates to the real victim, timing each `act` (the rollout engine only calls these three)."""
+    """Delegates to the real victim, timing each `act` and noting which steps came with an observation."""
 
     def __init__(self, victim):
         self.victim = victim
         self.name = victim.name
         self.act_s: list[float] = []
+        self.read_steps: list[int] = []
 
     def reset(self, episodes):
         self.victim.reset(episodes)
 
+    def unread_observations(self):
+        return self.victim.unread_observations()
+
     def act(self, observation):
+        if observation is not None:
+            self.read_steps.append(len(self.act_s))
         t = time.perf_counter()
         action = self.victim.act(observation)
         self.act_s.append(time.perf_counter() - t)
@@ -156,8 +166,9 @@ def run_pi0_in_aloha_uao(out_json: Path) -> None:
     params = list(policy.parameters())
     timed = _TimedVictim(victim)
     t = time.perf_counter()
-    with LocalBackend(env_cfg, n_envs=1) as backend:
+    with LocalBackend(env_cfg, n_envs=1) as backend:  # lazy observations, the default
         (result,) = backend.run(timed, [0])
+        renders = backend.env.get_attr("render_count")[0]
     rollout_s = time.perf_counter() - t
     out_json.write_text(
         json.dumps(
@@ -186,6 +197,9 @@ def run_pi0_in_aloha_uao(out_json: Path) -> None:
                 "sphere_pos_m": None if result.sphere_pos_m is None else result.sphere_pos_m.tolist(),
                 "condition": result.condition,
                 "queued_actions_left": len(policy._action_queue),  # LeRobot's chunk queue
+                "read_steps": timed.read_steps,
+                "renders": renders,
+                "every_step_reason": victim.every_step_reason,
             }
         )
     )
@@ -238,6 +252,9 @@ def test_real_pi0_runs_an_action_chunk_in_aloha_uao_with_the_sphere(tmp_path):
     assert r["states_shape"] == [CHUNK + 1, 14]
     assert r["actions_finite"]
     assert r["queued_actions_left"] == CHUNK - 1
+    # Lazy observations: the real Pi0 read (and the env rendered) only the observations of its two chunks.
+    assert r["every_step_reason"] is None
+    assert r["read_steps"] == [0, CHUNK] and r["renders"] == 2
     assert len({tuple(a) for a in r["actions"]}) > 1  # a chunk of varying actions, not one repeated
     # The sphere was there and in view.
     assert r["sphere_visible"] == {"top": True}

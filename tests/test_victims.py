@@ -288,3 +288,123 @@ def test_reseed_on_reset_pairs_the_noise_of_stochastic_policies(ckpts):
     victim.reseed_on_reset = False
     victim.reset(_episodes())
     assert not torch.equal(torch.rand(3), draws[0])
+
+
+# --------------------------------------------------------------------------------------------------
+# Which observations a victim reads (lazy observations)
+
+
+def test_chunked_act_reads_one_observation_per_chunk_and_pops_the_same_actions(ckpts, obs_batch):
+    lazy, eager = (make_policy_victim(resolve_policy_path(ckpts["top"]), env_cfg()) for _ in range(2))
+    assert lazy.every_step_reason is None
+    lazy.reset(_episodes())
+    eager.reset(_episodes())
+    assert lazy.unread_observations() == 0  # an empty queue: it reads the first observation
+    unread = []
+    for _ in range(2 * TINY_ACT["n_action_steps"]):
+        action = lazy.act(obs_batch if lazy.unread_observations() == 0 else None)
+        np.testing.assert_array_equal(action, eager.act(obs_batch))
+        unread.append(lazy.unread_observations())
+    assert unread == [4, 3, 2, 1, 0] * 2
+    with pytest.raises(RuntimeError, match=r"act\(None\) at a step whose observation the policy reads"):
+        lazy.act(None)
+
+
+def test_temporal_ensembling_diffusion_and_unlisted_types_read_every_observation(ckpts, obs_batch):
+    from tiny_policies import policy_victim, tiny_diffusion, unlisted_act_victim
+
+    ensembled = make_policy_victim(
+        resolve_policy_path(ckpts["top"], ["--n_action_steps=1", "--temporal_ensemble_coeff=0.01"]), env_cfg()
+    )
+    unlisted = unlisted_act_victim(env_cfg())
+    assert unlisted.policy.config.n_action_steps == 5  # it has a queue, but no one said how to read it
+    assert "'uao_test_unlisted' has no observation schedule" in unlisted.every_step_reason
+    for victim in (ensembled, policy_victim(tiny_diffusion(), env_cfg()), unlisted):
+        victim.reset(_episodes())
+        for _ in range(3):
+            victim.act(obs_batch)
+            assert victim.unread_observations() == 0
+
+
+def test_processors_that_may_depend_on_every_observation_make_it_read_every_one(ckpts):
+    from lerobot.processor import ProcessorStep
+    from lerobot.processor.relative_action_processor import (
+        AbsoluteActionsProcessorStep,
+        RelativeActionsProcessorStep,
+    )
+
+    class Counting(ProcessorStep):
+        def __call__(self, transition):
+            return transition
+
+        def transform_features(self, features):
+            return features
+
+    def victim_with(pre_steps=(), post_steps=(), hook=False):
+        v = make_policy_victim(resolve_policy_path(ckpts["top"]), env_cfg())
+        v.preprocessor.steps.extend(pre_steps)
+        v.postprocessor.steps.extend(post_steps)
+        if hook:
+            v.preprocessor.before_step_hooks.append(lambda i, t: None)
+        return PolicyVictim(
+            v.policy, v.preprocessor, v.postprocessor, v.env_preprocessor, v.env_postprocessor
+        )
+
+    relative = RelativeActionsProcessorStep(enabled=True)
+    cases = {
+        "relative actions: every action is offset": victim_with(
+            [relative], [AbsoluteActionsProcessorStep(enabled=True, relative_step=relative)]
+        ),
+        "processor step Counting may keep state": victim_with([Counting()]),
+        "has step hooks": victim_with(hook=True),
+    }
+    for reason, victim in cases.items():
+        assert reason in victim.every_step_reason
+        victim.reset(_episodes())
+        assert victim.unread_observations() == 0
+    # Disabled relative actions (pi0's default pipeline) keep the schedule.
+    disabled = RelativeActionsProcessorStep(enabled=False)
+    quiet = victim_with([disabled], [AbsoluteActionsProcessorStep(enabled=False, relative_step=disabled)])
+    assert quiet.every_step_reason is None
+
+
+def test_pi_family_and_smolvla_schedules_follow_their_action_queues():
+    from collections import deque
+
+    from lerobot_uao.victims import OBSERVATION_SCHEDULES
+
+    def policy(**config):
+        cfg = SimpleNamespace(**{"rtc_config": None, "adapt_to_pi_aloha": False, **config})
+        return SimpleNamespace(config=cfg, _action_queue=deque([1, 2, 3]), _queues={"action": deque([1, 2])})
+
+    for kind in ("pi0", "pi05", "pi0_fast"):
+        assert OBSERVATION_SCHEDULES[kind](policy()) == 3
+        assert OBSERVATION_SCHEDULES[kind](policy(rtc_config=SimpleNamespace(enabled=True))) == 0
+    assert OBSERVATION_SCHEDULES["smolvla"](policy()) == 2
+    assert OBSERVATION_SCHEDULES["smolvla"](policy(adapt_to_pi_aloha=True)) == 0  # decodes every state
+    assert OBSERVATION_SCHEDULES["act"](policy(temporal_ensemble_coeff=None)) == 3
+    assert OBSERVATION_SCHEDULES["act"](policy(temporal_ensemble_coeff=0.01)) == 0
+    assert OBSERVATION_SCHEDULES["diffusion"](policy()) == 0  # its observation history
+    # A queue LeRobot no longer has reads as empty: every observation.
+    assert OBSERVATION_SCHEDULES["pi0"](SimpleNamespace(config=SimpleNamespace(rtc_config=None))) == 0
+
+
+def test_a_plugin_registers_its_schedule_and_the_expert_reads_nothing(obs_batch):
+    from tiny_policies import UNLISTED_TYPE, unlisted_act_victim
+
+    from lerobot_uao.victims import NEVER_READS, OBSERVATION_SCHEDULES, register_observation_schedule
+
+    register_observation_schedule(UNLISTED_TYPE, lambda p: len(p._action_queue))
+    try:
+        victim = unlisted_act_victim(env_cfg())
+        assert victim.every_step_reason is None
+        victim.reset(_episodes())
+        victim.act(obs_batch)
+        assert victim.unread_observations() == 4
+    finally:
+        del OBSERVATION_SCHEDULES[UNLISTED_TYPE]
+    with pytest.raises(ValueError, match="`schedule` must be callable"):
+        register_observation_schedule("x", 3)
+    with pytest.raises(ValueError, match="`policy_type` must be a policy type name"):
+        register_observation_schedule("", len)
+    assert make_victim(VictimConfig(name="expert"), env_cfg()).unread_observations() == NEVER_READS

@@ -143,6 +143,37 @@ def tiny_diffusion(seed: int = 0, cameras=("top",)):
     return DiffusionPolicy(cfg)
 
 
+UNLISTED_TYPE = "uao_test_unlisted"
+
+
+def _unlisted_config_class():
+    from lerobot.configs.policies import PreTrainedConfig
+
+    if UNLISTED_TYPE in PreTrainedConfig.get_known_choices():
+        return PreTrainedConfig.get_choice_class(UNLISTED_TYPE)
+
+    @PreTrainedConfig.register_subclass(UNLISTED_TYPE)
+    @dataclass
+    class UnlistedACTConfig(ACTConfig):
+        """ACT under a policy type the rollout engine has no observation schedule for (a plugin's)."""
+
+    return UnlistedACTConfig
+
+
+def unlisted_act_victim(env: EnvConfig, seed: int = 0) -> PolicyVictim:
+    """A chunked tiny ACT whose config is of an unlisted type: it must be stepped with every observation."""
+    inputs, outputs = _features()
+    cfg = _unlisted_config_class()(input_features=inputs, output_features=outputs, **TINY_ACT)
+    torch.manual_seed(seed)
+    policy = ACTPolicy(cfg)
+    act_cfg = ACTConfig(input_features=inputs, output_features=outputs, **TINY_ACT)
+    pre, post = make_pre_post_processors(act_cfg, dataset_stats=tiny_stats())
+    from lerobot.envs.factory import make_env_pre_post_processors
+
+    env_pre, env_post = make_env_pre_post_processors(env, act_cfg)
+    return PolicyVictim(policy, pre, post, env_pre, env_post)
+
+
 def _pi0_class():
     from lerobot.policies.pi0.modeling_pi0 import PI0Policy
     from lerobot.utils.constants import OBS_LANGUAGE_TOKENS, OBS_STATE

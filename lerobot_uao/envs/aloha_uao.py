@@ -18,6 +18,7 @@ observation, as before.
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -58,6 +59,9 @@ CLEARANCE_M = 0.02
 _PLACEMENT_STREAM, _HARD_STREAM = 1, 2
 # `info` key of a step whose observation was not rendered (its pixels are the placeholder).
 RENDER_SKIPPED = "render_skipped"
+# `render_skips` that renders nothing until the next reset, the success observation included: for a
+# caller that reads no observation at all (the scripted expert). Also a `reset` option.
+SKIP_ALL = sys.maxsize
 _HIDDEN_Z_M = -1.0  # parked under the floor when absent
 
 
@@ -84,11 +88,13 @@ class AlohaUAOEnv(gym.Env):
 
     Attributes:
         render_skips: How many of the next observations `step` returns are left unrendered (0: every
-            one is rendered, the default). Each step decrements it; `reset` sets it to 0. A skipped
-            observation holds the placeholder: all-zero (black) images of the observed cameras, read
-            only, with the real `agent_pos`, and its `info` carries `render_skipped=True`. The
-            observation of a step that ends the episode (success) is always rendered, because a
-            finished sub-env of a vector env replays it to the policy until its batch ends.
+            one is rendered, the default). Each step decrements it; `reset` sets it to its
+            `render_skips` option (default 0). A skipped observation holds the placeholder: all-zero
+            (black) images of the observed cameras, read only, with the real `agent_pos`, and its
+            `info` carries `render_skipped=True`. The observation of a step that ends the episode
+            (success) is rendered anyway, because a finished sub-env of a vector env replays it to
+            the policy until its batch ends; only :data:`SKIP_ALL` skips it too (nothing is rendered
+            until the next reset).
         render_count: Observations rendered since the env was built (resets included).
 
     Args:
@@ -467,7 +473,8 @@ class AlohaUAOEnv(gym.Env):
         """Reset to the seed's episode.
 
         `options` may hold `texture` ((H, W, 3) in [0, 1]), `sphere_quat_wxyz` and `sphere_scale`
-        (multiplies `radius_m`), applied before the placement is sampled.
+        (multiplies `radius_m`), applied before the placement is sampled, and `render_skips` (the
+        episode's observations left unrendered, this reset's first; see the class's attributes).
         """
         super().reset(seed=seed)
         if seed is None:
@@ -475,7 +482,7 @@ class AlohaUAOEnv(gym.Env):
             seed = int(self.np_random.integers(0, 2**31 - 1))
         self.episode_seed = int(seed)
         options = options or {}
-        unknown = sorted(set(options) - set(RESET_OPTIONS) - {"lerobot_new_rollout"})
+        unknown = sorted(set(options) - set(RESET_OPTIONS) - {"lerobot_new_rollout", "render_skips"})
         if unknown:
             raise ValueError(f"Unknown reset option(s) {unknown}. Available: {list(RESET_OPTIONS)}")
         if "texture" in options:
@@ -503,7 +510,15 @@ class AlohaUAOEnv(gym.Env):
         info = {"is_success": False, **self._info()}
         if self.sphere_enabled:
             info["sphere_visible"] = self.sphere_visibility()
-        self.render_skips = 0
+        skips = options.get("render_skips", 0)
+        if isinstance(skips, bool) or int(skips) != skips or skips < 0:
+            raise ValueError(f"Reset option `render_skips` must be an integer >= 0, got {skips!r}.")
+        self.render_skips = int(skips)
+        if self.render_skips:
+            if self.render_skips < SKIP_ALL:
+                self.render_skips -= 1
+            info[RENDER_SKIPPED] = True
+            return self._placeholder_observation(), info
         return self._observation(), info
 
     def _reseat_distractors_clear_of_sphere(self) -> None:
@@ -523,8 +538,8 @@ class AlohaUAOEnv(gym.Env):
         """Apply one 14-d joint-position action for one control step (0.02 s).
 
         With `render_skips` > 0 the returned observation is the placeholder (unless the step succeeds,
-        which ends the episode) and `render_skips` drops by one; physics, reward, success and `info`
-        are the same either way.
+        which ends the episode, and `render_skips` is not :data:`SKIP_ALL`) and `render_skips` drops by
+        one; physics, reward, success and `info` are the same either way.
         """
         action = np.asarray(action, dtype=np.float64)
         if action.shape != (14,):
@@ -544,11 +559,12 @@ class AlohaUAOEnv(gym.Env):
         reward = self.task_spec.reward(self._contacts, d)
         success = reward == SUCCESS_REWARD
         info = {"is_success": bool(success), **self._info()}
-        if self.render_skips > 0:
+        skip = self.render_skips > 0 and (not success or self.render_skips >= SKIP_ALL)
+        if 0 < self.render_skips < SKIP_ALL:
             self.render_skips -= 1
-            if not success:
-                info[RENDER_SKIPPED] = True
-                return self._placeholder_observation(), float(reward), False, False, info
+        if skip:
+            info[RENDER_SKIPPED] = True
+            return self._placeholder_observation(), float(reward), bool(success), False, info
         return self._observation(), float(reward), bool(success), False, info
 
     def qpos14(self) -> np.ndarray:

@@ -90,7 +90,7 @@ class RolloutArgs:
     # Seeds per condition: `seed`, `seed` + 1, ... (lerobot-eval's seeds).
     n_episodes: int = 10
     # Sub-envs stepped together; a batch's episodes are also committed together (a kill loses at most
-    # the batch in flight; every batch holds the frames of batch_size x conditions episodes in memory).
+    # the batch in flight; its frames stream to disk, batch_size x conditions episodes until the commit).
     batch_size: int = 1
     # Step the sub-envs in worker processes when batch_size > 1.
     use_async_envs: bool = False

@@ -172,7 +172,7 @@ CLI = [
 ]
 
 
-def _attack_cmd(out: Path, iterations: int, resume: bool = False) -> list[str]:
+def _attack_cmd(out: Path, iterations: int, resume: bool = False, extra: tuple[str, ...] = ()) -> list[str]:
     exe = Path(sys.executable).with_name("lerobot-uao")
     return [
         str(exe),
@@ -181,6 +181,7 @@ def _attack_cmd(out: Path, iterations: int, resume: bool = False) -> list[str]:
         f"--attack.iterations={iterations}",
         f"--output_dir={out}",
         f"--resume={str(resume).lower()}",
+        *extra,
     ]
 
 
@@ -201,8 +202,14 @@ def test_cli_attack_killed_then_resumed_gives_the_uninterrupted_patch(tmp_path):
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert latest.read_text().strip() in ("000002", "000003")  # killed mid-run, not after it
+    # Resumed on the every-step path: how rollouts run is not part of the run's identity, nor of its results.
+    every_step = ("--eval.lazy_observations=false",)
     done = subprocess.run(
-        _attack_cmd(tmp_path / "killed", 4, resume=True), env=env, capture_output=True, text=True, timeout=600
+        _attack_cmd(tmp_path / "killed", 4, resume=True, extra=every_step),
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
     )
     assert done.returncode == 0, done.stderr[-2000:]
     a, b = Patch.load(tmp_path / "straight" / "patch"), Patch.load(tmp_path / "killed" / "patch")

@@ -35,7 +35,7 @@ from lerobot_uao.backends.ray_backend import (  # noqa: E402
     _TextureShare,
 )
 from lerobot_uao.envs.configs import AlohaUAOEnvConfig  # noqa: E402
-from lerobot_uao.rollout import LocalBackend  # noqa: E402
+from lerobot_uao.rollout import FrameRecorder, LocalBackend  # noqa: E402
 from lerobot_uao.victims import VictimConfig, VictimError, resolve_policy_path  # noqa: E402
 
 EXPERT_STEPS = 100  # the scripted plan needs >= 100 steps; transfer_cube succeeds at ~step 67
@@ -127,15 +127,28 @@ def test_tiny_act_equals_local_bit_for_bit_in_padded_batches(workers, tmp_path):
     seeds = [10, 11, 12]
     options = [{"texture": tex}, aug.reset_options(tex, deferred=True), None]  # seed 12: the base texture
     black = np.zeros((128, 128, 3))
-    with LocalBackend(cfg, n_envs=2) as backend:
+    # Locally every observation rendered and preprocessed; on the workers lazily, with an observer
+    # replayed here that wants the frames of episode 1 only.
+    with LocalBackend(cfg, n_envs=2, lazy_observations=False) as backend:
         backend.set_texture(black)
-        local = backend.run(spec(), seeds, options)
+        local = backend.run(spec(), seeds, options, record_frames=True)
+    steps = []
+
+    class Observer(FrameRecorder):
+        def on_step(self, record):
+            steps.append((record.episode, record.step, record.frames is not None))
+            super().on_step(record)
+
     with RayBackend(cfg, spec, n_envs=2, workers=workers) as backend:
+        assert backend.lazy_observations
         backend.set_texture(black)
-        remote = backend.run(None, seeds, options)
+        remote = backend.run(None, seeds, options, observer=Observer(episodes=[1]))
         assert backend.victim.name == local[0].victim
     assert_same_episodes(local, remote)
     assert not np.array_equal(remote[0].actions, remote[2].actions)  # the textures mattered
+    assert sorted(steps) == [(e, t, e == 1) for e in range(3) for t in range(local[e].n_steps)]
+    np.testing.assert_array_equal(remote[1].frames["top"], local[1].frames["top"])
+    assert remote[0].frames is None and remote[2].frames is None
 
 
 def test_worker_that_dies_mid_episode_is_replaced_and_its_item_rerun(workers, expert_local, tmp_path):

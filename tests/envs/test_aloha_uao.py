@@ -337,3 +337,55 @@ def test_env_config_checks_and_passes_placement_cameras():
     assert cfg.gym_kwargs["placement_cameras"] == ["top", "left_wrist"]
     with pytest.raises(ValueError, match="Camera 'cam_high' is not known"):
         AlohaUAOEnvConfig(placement_cameras=["cam_high"])
+
+
+def test_render_skips_change_nothing_but_the_pixels_and_the_success_frame_is_rendered(make_env):
+    from lerobot_uao.envs.aloha_uao import RENDER_SKIPPED, SKIP_ALL
+    from lerobot_uao.envs.expert import ScriptedExpert
+
+    # The scripted expert succeeds part-way through its plan: a skipped run must end on a real frame.
+    # (Both tasks, through the vector envs: the equality matrix in tests/test_rollout.py.)
+    task = "transfer_cube"
+    small = {"observation_height": 48, "observation_width": 64, "cameras": ("top", "left_wrist")}
+    every, lazy = (make_env(task=task, mode="hard", sphere=True, **small) for _ in "ab")
+    obs_e, info_e = every.reset(seed=2)
+    obs_l, info_l = lazy.reset(seed=2)
+    lazy.render_skips = 7
+    assert lazy.render_count == every.render_count == 1  # resets always render
+    plan = ScriptedExpert(task, episode_length=100).plan(lazy.object_poses)
+    skipped = []
+    for t, action in enumerate(plan):
+        if t == 20:
+            lazy.render_skips = 10**9  # the expert: read nothing more
+        obs_e, rew_e, term_e, trunc_e, info_e = every.step(action)
+        obs_l, rew_l, term_l, trunc_l, info_l = lazy.step(action)
+        assert (rew_e, term_e, trunc_e) == (rew_l, term_l, trunc_l)
+        np.testing.assert_array_equal(info_e["ee_pos_m"], info_l["ee_pos_m"])
+        np.testing.assert_array_equal(obs_e["agent_pos"], obs_l["agent_pos"])
+        assert info_e["is_success"] == info_l["is_success"] and RENDER_SKIPPED not in info_e
+        if info_l.get(RENDER_SKIPPED):
+            skipped.append(t)
+            for cam in lazy.cameras:
+                img = obs_l["pixels"][cam]
+                assert img.shape == obs_e["pixels"][cam].shape and not img.any() and not img.flags.writeable
+        else:
+            for cam in lazy.cameras:
+                np.testing.assert_array_equal(obs_l["pixels"][cam], obs_e["pixels"][cam])
+        if term_e:
+            break
+    assert term_l and info_l["is_success"], "the scripted expert should succeed within its plan"
+    assert skipped == [*range(0, 7), *range(20, t)]  # the success step t is rendered
+    assert lazy.render_count == 1 + (t + 1) - len(skipped) and every.render_count == 1 + (t + 1)
+    np.testing.assert_array_equal(every.data.qpos, lazy.data.qpos)
+    lazy.reset(seed=2)
+    assert lazy.render_skips == 0  # a new episode renders until told otherwise
+    # SKIP_ALL (a caller that reads nothing) renders nothing, neither the reset nor the success.
+    count = lazy.render_count
+    obs, info = lazy.reset(seed=2, options={"render_skips": SKIP_ALL})
+    assert info[RENDER_SKIPPED] and not obs["pixels"]["top"].any()
+    for action in plan[: t + 1]:
+        obs, _, term, _, info = lazy.step(action)
+        assert info[RENDER_SKIPPED]
+    assert term and lazy.render_count == count and lazy.render_skips == SKIP_ALL
+    with pytest.raises(ValueError, match="`render_skips` must be an integer >= 0, got -1"):
+        lazy.reset(seed=2, options={"render_skips": -1})
