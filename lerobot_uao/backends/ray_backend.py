@@ -517,9 +517,15 @@ class RayWorkerPool:
             )
 
 
-def _replay(observer: RolloutObserver, episode: int, result: EpisodeResult) -> None:
-    """An episode that ran on a worker, step by step to `observer`, then its end."""
+def _replay(observer: RolloutObserver, episode: int, result: EpisodeResult, keep_frames: bool) -> None:
+    """An episode that ran on a worker, step by step to `observer`, then its end.
+
+    The frames that came back only for the observer leave the result first (`keep_frames`: they were
+    asked for with `record_frames`); the observer may put its own there at the episode's end.
+    """
     frames = result.frames if observer.wants_frames(episode) else None
+    if not keep_frames:
+        result.frames = None
     for t in range(result.n_steps):
         observer.on_step(
             StepRecord(
@@ -720,9 +726,7 @@ class RayBackend:
         def on_result(index: int, out: list[EpisodeResult]) -> None:
             if observer is not None:
                 for i, result in enumerate(out):
-                    _replay(observer, index * n + i, result)
-                    if not record_frames:
-                        result.frames = None
+                    _replay(observer, index * n + i, result, keep_frames=bool(record_frames))
             done["items"] += 1
             done["episodes"] += len(out)
             done["successes"] += sum(r.success for r in out)
