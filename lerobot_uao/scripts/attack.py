@@ -133,6 +133,9 @@ class RolloutArgs:
     batch_size: int = 1
     # Step sub-envs in worker processes.
     use_async_envs: bool = False
+    # Render and preprocess only the observations the policy reads; the attack's log and patch are
+    # bit-identical (not part of the run's identity: a run may be resumed with either). false: every step.
+    lazy_observations: bool = True
 
 
 @dataclass
@@ -188,6 +191,7 @@ class AttackPipelineConfig:
         out = json.loads(json.dumps(asdict(self), default=str))
         for key in ("output_dir", "resume", "job_name", "backend"):
             out.pop(key, None)
+        out["eval"].pop("lazy_observations", None)  # how rollouts run, not what they give
         # The choices' registered names (asdict drops the `type` property).
         out["attack"]["optimizer"] = {"type": self.attack.optimizer.type, **out["attack"]["optimizer"]}
         out["attack"]["parameterization"] = {
@@ -221,6 +225,7 @@ def build_targets(cfg: AttackPipelineConfig, session: BackendSession | None = No
             "No victim given: pass `--policy.path=...`, `--policy.type=...` or `--policy pi0|expert`."
         )
     targets, loaded = [], {}
+    lazy = cfg.eval.lazy_observations
     for label, policy_cfg in policies:
         for task in cfg.tasks:
             for mode in cfg.modes:
@@ -243,9 +248,11 @@ def build_targets(cfg: AttackPipelineConfig, session: BackendSession | None = No
                     AttackTarget(
                         name=f"{label}/{task}/{mode}",
                         victim=loaded[key],
-                        clean=session.make_backend(clean_env, cfg.eval.batch_size, cfg.eval.use_async_envs),
+                        clean=session.make_backend(
+                            clean_env, cfg.eval.batch_size, cfg.eval.use_async_envs, lazy_observations=lazy
+                        ),
                         adversarial=session.make_backend(
-                            adv_env, cfg.eval.batch_size, cfg.eval.use_async_envs
+                            adv_env, cfg.eval.batch_size, cfg.eval.use_async_envs, lazy_observations=lazy
                         ),
                         metadata={"victim": label, "task": task, "mode": mode},
                     )

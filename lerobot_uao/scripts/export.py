@@ -97,10 +97,13 @@ class RolloutArgs:
     # Seeds per condition: `seed`, `seed` + 1, ... (lerobot-eval's seeds).
     n_episodes: int = 10
     # Sub-envs stepped together; a batch's episodes are also committed together (a kill loses at most
-    # the batch in flight; every batch holds the frames of batch_size x conditions episodes in memory).
+    # the batch in flight; its frames stream to disk, batch_size x conditions episodes until the commit).
     batch_size: int = 1
     # Step the sub-envs in worker processes when batch_size > 1.
     use_async_envs: bool = False
+    # Preprocess only the observations the policy reads (every frame is still rendered and stored);
+    # the dataset is bit-identical. false: every step through the policy's preprocessing.
+    lazy_observations: bool = True
 
 
 @dataclass
@@ -314,7 +317,12 @@ def _export(cfg: ExportConfig, session: BackendSession) -> int:
         run_info=run_info("export", cfg.env, cfg.seed, cfg.eval.n_episodes),
     )
     n_envs = min(cfg.eval.batch_size, cfg.eval.n_episodes) if session.workers is None else 1
-    backends = {c: session.make_backend(e, n_envs, cfg.eval.use_async_envs) for c, e in envs.items()}
+    backends = {
+        c: session.make_backend(
+            e, n_envs, cfg.eval.use_async_envs, lazy_observations=cfg.eval.lazy_observations
+        )
+        for c, e in envs.items()
+    }
     try:
         print(
             f"exporting {conditions} x {len(seeds)} seeds into {root} ({writer.total_episodes} episodes there)"

@@ -287,6 +287,7 @@ def _attack_cmd(out: Path, iterations: int, resume: bool = False, extra: tuple[s
         f"--attack.iterations={iterations}",
         f"--output_dir={out}",
         f"--resume={str(resume).lower()}",
+        *extra,
     ]
 
 
@@ -319,8 +320,10 @@ def test_cli_attack_killed_then_resumed_gives_the_uninterrupted_patch(tmp_path, 
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert latest.read_text().strip() in ("000002", "000003")  # killed mid-run, not after it
+    # Resumed on the every-step path: how rollouts run is not part of the run's identity, nor of its results.
+    every_step = ("--eval.lazy_observations=false",)
     done = subprocess.run(
-        _attack_cmd(tmp_path / "killed", 4, resume=True, extra=optimizer),
+        _attack_cmd(tmp_path / "killed", 4, resume=True, extra=(*optimizer, *every_step)),
         env=env,
         capture_output=True,
         text=True,
