@@ -624,6 +624,11 @@ class UAOAttack:
                     on_iteration(record)
         finally:
             bar.close()
+            # A scorer that holds resources (the white-box one: envs, GL contexts) releases them.
+            for scorer in {id(s): s for s in self.scorers.values()}.values():
+                close = getattr(scorer, "close", None)
+                if callable(close):
+                    close()
         if patch is None:
             patch = self._save_patch()
         plot_log(self.log_path, self.output_dir / "loss_curve.png")

@@ -108,6 +108,14 @@ class Parameterization(abc.ABC):
     def encode(self, texture: np.ndarray) -> np.ndarray:
         """The ``z`` (float64) whose texture is closest to ``texture`` (exact when it is in the span)."""
 
+    @abc.abstractmethod
+    def offset_vjp(self, grad: np.ndarray) -> np.ndarray:
+        """``Bᵀ g``: the gradient in ``z`` of a function whose gradient in the offset ``B(z)`` is ``grad``.
+
+        What a gradient (white-box) optimizer steps on: ``grad`` is ``dJ/dtexture``, ``(H, W, 3)``, inside
+        the clip (``B`` is linear, so this does not depend on ``z``); returns ``(*shape)``.
+        """
+
     def describe(self) -> dict[str, Any]:
         """JSON-ready summary for logs and patch metadata."""
         return {"type": self.name, "texture_hw": list(self.texture_hw), "dim": self.dim}
@@ -133,6 +141,13 @@ class TexelsParameterization(Parameterization):
         if texture.shape != self.shape:
             raise ValueError(f"`texture` must have shape {self.shape}, got {texture.shape}.")
         return texture - _MID_GREY
+
+    def offset_vjp(self, grad: np.ndarray) -> np.ndarray:
+        """The identity (``B`` is)."""
+        grad = np.asarray(grad)
+        if grad.shape != self.shape:
+            raise ValueError(f"`grad` must have shape {self.shape}, got {grad.shape}.")
+        return grad.copy()
 
 
 def real_spherical_harmonics(degree: int, theta: np.ndarray, phi: np.ndarray) -> np.ndarray:
@@ -206,6 +221,13 @@ class ShParameterization(Parameterization):
         target = texture.reshape(-1, 3) - _MID_GREY
         z, *_ = np.linalg.lstsq(self.basis, target, rcond=None)
         return z
+
+    def offset_vjp(self, grad: np.ndarray) -> np.ndarray:
+        """``Σ_p Y_k(p) g[p, c]``: each harmonic's share of the per-texel gradient, ``((L+1)², 3)``."""
+        grad = np.asarray(grad)
+        if grad.shape != (*self.texture_hw, 3):
+            raise ValueError(f"`grad` must have shape {(*self.texture_hw, 3)}, got {grad.shape}.")
+        return np.einsum("pk,pc->kc", self.basis.astype(grad.dtype), grad.reshape(-1, 3))
 
     def describe(self) -> dict[str, Any]:
         """Adds the degree."""

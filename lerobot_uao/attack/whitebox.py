@@ -65,7 +65,7 @@ import inspect
 import json
 import math
 import numbers
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -75,16 +75,31 @@ import torch
 
 from lerobot_uao.attack.augment import Augmentation, AugmentConfig
 from lerobot_uao.attack.compositor import MapBuilder, SphereMaps, SphereNotVisibleError, composite
+from lerobot_uao.attack.kinematics import ArmKinematics
 from lerobot_uao.attack.losses import TV_REDUCTIONS
+from lerobot_uao.attack.optimizer import (
+    FEEDBACK_GRADIENT,
+    Feedback,
+    Optimizer,
+    OptimizerConfig,
+    Query,
+    Scored,
+    crn_seed,
+)
+from lerobot_uao.attack.parameterization import Parameterization
 
 __all__ = [
+    "Collection",
     "DifferentiableVictim",
     "GradientDescent",
     "GradientDescentConfig",
     "LossGrad",
     "ObservationRecord",
+    "Whitebox",
+    "WhiteboxConfig",
     "WhiteboxError",
     "WhiteboxObjective",
+    "WhiteboxScorer",
     "augment_texture",
     "collect",
     "loss_and_grad",
@@ -601,10 +616,16 @@ def reg_loss_torch(delta: torch.Tensor, gamma: float, tv_reduction: str = "mean"
 
 @dataclass
 class WhiteboxObjective:
-    """Weights of the white-box objective ``J = −λ_dev · L_dev + λ_reg · L_reg`` (see the module docstring)."""
+    """Weights of ``J = −λ_dev · L_dev − λ_ee · L_ee + λ_reg · L_reg`` (see the module docstring)."""
 
-    # λ_dev: weight of the chunk deviation from the clean chunk (maximized).
+    # λ_dev: weight of the chunk's joint-space deviation from the clean chunk, radians (maximized).
     deviation: float = 1.0
+    # λ_ee: weight of the chunk's end-effector deviation from the clean chunk, in units of `ee_scale_m`
+    # (maximized; needs the arms' kinematics, `ArmKinematics`).
+    ee_deviation: float = 0.0
+    # The length L_ee counts in: L_ee = 1 when the commanded grippers are, time-weighted over the chunk,
+    # this far (m, both grippers' 6-vector) from where the clean chunk commands them. 2 cm: half the cube.
+    ee_scale_m: float = 0.02
     # λ_reg: weight of the paper's L_reg = ‖δ‖∞ + γ·TV(δ) (minimized); the paper's λ4.
     reg: float = 0.05
     # α of the time weights exp(α t / T) over the chunk (LossWeights.alpha's default).
@@ -613,32 +634,51 @@ class WhiteboxObjective:
     gamma: float = 1.0
     # TV reduction over texels and channels: "mean" or "sum" (LossWeights.tv_reduction's default).
     tv_reduction: str = "mean"
-    # ε in sqrt(‖a − a⁰‖² + ε²): keeps the gradient defined where the chunks coincide (radians).
+    # ε in sqrt(‖a − a⁰‖² + ε²): keeps the gradient defined where the chunks coincide (radians; metres
+    # for L_ee).
     eps: float = 1e-6
 
     def __post_init__(self) -> None:
-        for name in ("deviation", "reg", "alpha", "gamma", "eps"):
+        for name in ("deviation", "ee_deviation", "ee_scale_m", "reg", "alpha", "gamma", "eps"):
             value = getattr(self, name)
             if not (isinstance(value, numbers.Real) and math.isfinite(value)):
                 raise WhiteboxError(f"`{name}` must be a finite number, got {value!r}.")
-        for name in ("deviation", "reg", "gamma"):
+        for name in ("deviation", "ee_deviation", "reg", "gamma"):
             if getattr(self, name) < 0:
                 raise WhiteboxError(f"`{name}` must be >= 0, got {getattr(self, name)!r}.")
-        if self.deviation == 0 and self.reg == 0:
-            raise WhiteboxError("`deviation` and `reg` are both 0: nothing to optimize.")
+        if self.deviation == 0 and self.ee_deviation == 0 and self.reg == 0:
+            raise WhiteboxError("`deviation`, `ee_deviation` and `reg` are all 0: nothing to optimize.")
         if not self.eps > 0:
             raise WhiteboxError(f"`eps` must be > 0, got {self.eps!r}.")
+        if not self.ee_scale_m > 0:
+            raise WhiteboxError(f"`ee_scale_m` must be > 0 (metres), got {self.ee_scale_m!r}.")
         if self.tv_reduction not in TV_REDUCTIONS:
             raise WhiteboxError(
                 f"`tv_reduction` must be one of {list(TV_REDUCTIONS)}, got {self.tv_reduction!r}."
             )
 
+    def _time_weights(self, chunk: torch.Tensor) -> torch.Tensor:
+        t = chunk.shape[1]
+        return torch.exp(self.alpha * torch.arange(1, t + 1, dtype=chunk.dtype, device=chunk.device) / t)
+
     def deviation_loss(self, chunk: torch.Tensor, clean_chunk: torch.Tensor) -> torch.Tensor:
         """``(B,)`` time-weighted deviation ``L_dev`` of each chunk from its clean chunk."""
-        t = chunk.shape[1]
-        w = torch.exp(self.alpha * torch.arange(1, t + 1, dtype=chunk.dtype, device=chunk.device) / t)
+        w = self._time_weights(chunk)
         dist = torch.sqrt(((chunk - clean_chunk) ** 2).sum(-1) + self.eps**2)  # (B, T)
         return (dist * w).sum(1) / w.sum()
+
+    def ee_deviation_loss(
+        self, chunk: torch.Tensor, clean_chunk: torch.Tensor, kinematics: ArmKinematics
+    ) -> torch.Tensor:
+        """``(B,)`` time-weighted end-effector deviation of each chunk from its clean chunk, metres.
+
+        ``Σ_t w_t sqrt(‖EE(a_t) − EE(a⁰_t)‖² + ε²) / Σ_t w_t`` over both grippers' positions (the 6-vector,
+        as TD measures trajectories); ``L_ee`` is this over :attr:`ee_scale_m`.
+        """
+        w = self._time_weights(chunk).to(torch.float64)
+        ee, ee0 = kinematics.ee_positions(chunk), kinematics.ee_positions(clean_chunk)  # (B, T, 2, 3)
+        dist = torch.sqrt(((ee - ee0) ** 2).sum((-2, -1)) + self.eps**2)  # (B, T)
+        return ((dist * w).sum(1) / w.sum()).to(chunk.dtype)
 
 
 @dataclass(frozen=True)
@@ -677,6 +717,7 @@ def loss_and_grad(
     rng: np.random.Generator | None = None,
     batch_size: int = 8,
     quantize: bool = True,
+    kinematics: ArmKinematics | None = None,
 ) -> LossGrad:
     """``J`` and ``dJ/dδ`` for the texture ``clip(0.5 + δ, 0, 1)`` over the records.
 
@@ -695,13 +736,15 @@ def loss_and_grad(
         batch_size: Records per forward / backward pass.
         quantize: MuJoCo's 8-bit roundings in the forward pass (straight-through); False gives the
             smooth map they are the straight-through gradient of (for checks).
+        kinematics: The arms' forward kinematics (:meth:`ArmKinematics.from_env`), needed when
+            ``objective.ee_deviation > 0``.
 
     Returns:
         The :class:`LossGrad`.
 
     Raises:
-        WhiteboxError: No records, a ``delta`` of the wrong shape or not finite, or records of
-            another texture size.
+        WhiteboxError: No records, a ``delta`` of the wrong shape or not finite, records of
+            another texture size, or an end-effector term without ``kinematics``.
     """
     objective = objective or WhiteboxObjective()
     augment = augment or AugmentConfig()
@@ -715,6 +758,10 @@ def loss_and_grad(
         raise WhiteboxError(f"`delta` holds {int(np.sum(~np.isfinite(delta)))} NaN or inf values.")
     if not isinstance(batch_size, numbers.Integral) or batch_size < 1:
         raise WhiteboxError(f"`batch_size` must be an integer >= 1, got {batch_size!r}.")
+    if objective.ee_deviation > 0 and kinematics is None:
+        raise WhiteboxError(
+            "`objective.ee_deviation` > 0 needs the arms' `kinematics` (ArmKinematics.from_env(env))."
+        )
     texture_hw = tuple(delta.shape[:2])
     for i, rec in enumerate(records):
         for view in rec.views:
@@ -736,6 +783,7 @@ def loss_and_grad(
     device = victim.device
     d = torch.tensor(delta, dtype=torch.float32, requires_grad=True)
     dev_sum = 0.0
+    ee_sum = 0.0
     grad_sum: torch.Tensor | None = None
     n_with_sphere = 0
     for start in range(0, n, batch_size):
@@ -760,23 +808,33 @@ def loss_and_grad(
         chunk = victim.predict_chunk(images, state, [records[i].task for i in idx])
         clean = torch.from_numpy(np.stack([records[i].clean_chunk for i in idx])).to(device)
         dev = objective.deviation_loss(chunk, clean).sum() / n
+        attack_term = objective.deviation * dev
+        if kinematics is not None:
+            ee = objective.ee_deviation_loss(chunk, clean, kinematics).sum() / n  # metres
+            attack_term = attack_term + objective.ee_deviation / objective.ee_scale_m * ee
+            ee_sum += float(ee.detach())
         # Only dJ/dδ: autograd.grad leaves the policy's weights (shared with the black-box path) alone
         # and skips their gradients.
-        if dev.requires_grad:  # else no record of this minibatch shows the sphere
-            (g,) = torch.autograd.grad(-objective.deviation * dev, d, allow_unused=True)
+        if attack_term.requires_grad:  # else no record of this minibatch shows the sphere
+            (g,) = torch.autograd.grad(-attack_term, d, allow_unused=True)
             if g is not None:
                 grad_sum = g if grad_sum is None else grad_sum + g
         dev_sum += float(dev.detach())
     reg = reg_loss_torch(d, objective.gamma, objective.tv_reduction)
     (g,) = torch.autograd.grad(objective.reg * reg, d)
     grad_sum = g if grad_sum is None else grad_sum + g
-    loss = -objective.deviation * dev_sum + objective.reg * float(reg.detach())
+    loss = (
+        -objective.deviation * dev_sum
+        - objective.ee_deviation / objective.ee_scale_m * ee_sum
+        + objective.reg * float(reg.detach())
+    )
     grad = grad_sum.detach().numpy().astype(np.float32)
     return LossGrad(
         loss=float(loss),
         grad=grad,
         terms={
             "deviation": dev_sum,
+            **({"ee_deviation_m": ee_sum} if kinematics is not None else {}),
             "reg": float(reg.detach()),
             "n_records": n,
             "n_records_with_sphere": n_with_sphere,
@@ -920,3 +978,483 @@ class GradientDescent:
         self.m = np.asarray(state["m"], np.float32).copy()
         self.v = np.asarray(state["v"], np.float32).copy()
         self.iteration = int(state["iteration"])
+
+
+# --------------------------------------------------------------------------------------------------
+# The attack: `--attack.optimizer.type=whitebox`, one more optimizer of Algorithm 1's loop
+
+WHITEBOX_STATE_FORMAT = "lerobot-uao-whitebox"
+_WHITEBOX_STATE_VERSION = 1
+# SeedSequence streams (SPSA uses 0 and 1, the common random numbers 2, CMA-ES 3).
+_INIT_STREAM = 4
+_COLLECT_STREAM = 5
+_STEP_STREAM = 6
+
+
+@dataclass(frozen=True)
+class Collection:
+    """One set of observations a gradient step reads: collected at ``iteration`` under ``texture``.
+
+    Attributes:
+        iteration: The iteration that asked for it (0: the clean set); with the attack's seed it
+            fixes the episode seeds, the rollout's sphere poses and the extra views.
+        texture: ``(H, W, 3)`` the victim saw during the rollouts, or None (clean: no sphere drawn).
+    """
+
+    iteration: int
+    texture: np.ndarray | None = None
+
+    def describe(self) -> dict[str, Any]:
+        """JSON-ready: the iteration and whether the victim saw a texture."""
+        return {"iteration": self.iteration, "condition": "clean" if self.texture is None else "texture"}
+
+
+@OptimizerConfig.register_subclass("whitebox")
+@dataclass
+class WhiteboxConfig(OptimizerConfig):
+    """White-box gradient attack: `--attack.optimizer.type=whitebox` (beyond the paper).
+
+    Each iteration is one gradient step on the objective ``J = −λ_dev·L_dev − λ_ee·L_ee + λ4·L_reg``
+    (module docstring; α, γ, λ4 and the TV reduction are `--attack.weights`'), differentiated through
+    the compositor, LeRobot's processors and the policy's `predict_action_chunk` over the observations
+    the victim read along its rollouts: the clean ones, and those re-collected under the current
+    texture every `collect_every` iterations. The held-out checks are rollouts in MuJoCo's own render.
+
+    Raises:
+        WhiteboxError: If a field is out of range; the message names the field and the value found.
+    """
+
+    # Step rule on the parameterization's z: "adam" (Adam on dJ/dz) or "signed" (z -= lr * sign(dJ/dz):
+    # projected gradient descent under the L-inf box).
+    step: str = "adam"
+    # Step size, in the parameterization's units (texels: 1/255 is one 8-bit level).
+    lr: float = 0.01
+    # Box on z: |z| <= max_delta (texels: the L-inf budget around mid-grey; 0.5 = the whole [0, 1] range).
+    max_delta: float = 0.5
+    # Start: z_0 ~ U(-init_scale, init_scale) around grey (the paper's P_0 ~ U(-0.01, 0.01)); unused
+    # with `--attack.init_patch`.
+    init_scale: float = 0.01
+    # Adam's moment decays and epsilon.
+    adam_beta1: float = 0.9
+    adam_beta2: float = 0.999
+    adam_eps: float = 1e-8
+    # λ_dev: weight of the chunk's joint-space deviation from the clean chunk, radians.
+    deviation: float = 0.0
+    # λ_ee: weight of the chunk's end-effector deviation from the clean chunk, in units of `ee_scale_m`
+    # (both grippers, by the arms' forward kinematics; what TD measures, per chunk).
+    ee_deviation: float = 1.0
+    # The length L_ee counts in, metres (L_ee = 1: the commanded grippers this far off, time-weighted).
+    ee_scale_m: float = 0.02
+    # Re-collect the observations under the current texture every this many iterations (0: only the
+    # clean ones, collected at iteration 0). The clean set is always kept.
+    collect_every: int = 5
+    # Episodes per target per collection, drawn from the target's pool seeds whose clean run succeeds.
+    collect_episodes: int = 8
+    # Views per observation: the rollout's sphere plus n_views - 1 re-oriented, re-scaled ones drawn
+    # from `--attack.augment` (the expectation over rotation and scale).
+    n_views: int = 2
+    # Observations per gradient step, drawn per iteration from the current sets (0: all of them).
+    records_per_step: int = 0
+    # Observations per forward/backward pass (memory, not results).
+    batch_size: int = 8
+    # MuJoCo's 8-bit roundings (texture, mipmaps, framebuffer) in the forward pass, with straight-through
+    # gradients; false: the smooth map.
+    quantize: bool = True
+
+    def __post_init__(self) -> None:
+        if self.step not in GRADIENT_STEPS:
+            raise WhiteboxError(f"`step` must be one of {list(GRADIENT_STEPS)}, got {self.step!r}.")
+        for name in ("lr", "adam_eps", "ee_scale_m"):
+            value = getattr(self, name)
+            if not (_is_number(value) and math.isfinite(value) and value > 0):
+                raise WhiteboxError(f"`{name}` must be a finite number > 0, got {value!r}.")
+        if not (_is_number(self.max_delta) and 0 < self.max_delta <= 0.5):
+            raise WhiteboxError(f"`max_delta` must be in (0, 0.5], got {self.max_delta!r}.")
+        if not (_is_number(self.init_scale) and 0 <= self.init_scale <= self.max_delta):
+            raise WhiteboxError(
+                f"`init_scale` must be in [0, max_delta={self.max_delta}], got {self.init_scale!r}."
+            )
+        for name in ("adam_beta1", "adam_beta2"):
+            value = getattr(self, name)
+            if not (_is_number(value) and 0 <= value < 1):
+                raise WhiteboxError(f"`{name}` must be in [0, 1), got {value!r}.")
+        for name in ("deviation", "ee_deviation"):
+            value = getattr(self, name)
+            if not (_is_number(value) and math.isfinite(value) and value >= 0):
+                raise WhiteboxError(f"`{name}` must be a finite number >= 0, got {value!r}.")
+        if self.deviation == 0 and self.ee_deviation == 0:
+            raise WhiteboxError(
+                "`deviation` and `ee_deviation` are both 0: the white-box objective has no attack term."
+            )
+        for name, low in (
+            ("collect_every", 0),
+            ("collect_episodes", 1),
+            ("n_views", 1),
+            ("records_per_step", 0),
+            ("batch_size", 1),
+        ):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise WhiteboxError(f"`{name}` must be an integer >= {low}, got {value!r}.")
+
+    def build(
+        self,
+        parameterization: Parameterization,
+        *,
+        iterations: int,
+        seed: int,
+        init_texture: np.ndarray | None = None,
+    ) -> Whitebox:
+        """:class:`Whitebox` over ``parameterization`` (see :meth:`OptimizerConfig.build`)."""
+        return Whitebox(self, parameterization, seed=seed, init_texture=init_texture)
+
+    def objective(self, weights: Any) -> WhiteboxObjective:
+        """The objective's weights: the attack terms from here, α, γ, λ4 and TV from ``weights`` (`LossWeights`)."""
+        return WhiteboxObjective(
+            deviation=float(self.deviation),
+            ee_deviation=float(self.ee_deviation),
+            ee_scale_m=float(self.ee_scale_m),
+            reg=float(weights.reg),
+            alpha=float(weights.alpha),
+            gamma=float(weights.gamma),
+            tv_reduction=str(weights.tv_reduction),
+        )
+
+    def scorers(self) -> dict[str, Any]:
+        """``{"gradient": WhiteboxScorer}``: the loop scores this optimizer's queries with it."""
+        return {FEEDBACK_GRADIENT: WhiteboxScorer(self)}
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
+class Whitebox(Optimizer):
+    """Gradient steps on ``z`` of a parameterization; asks for ``dJ/dtexture`` (``feedback="gradient"``).
+
+    Each :meth:`ask` is the current texture and the observation sets its gradient is taken over
+    (:class:`Collection`: the clean one, and the latest one under a texture, renewed at every
+    ``collect_every``-th iteration under the texture of that iteration); :meth:`tell` pulls the
+    gradient back to ``z`` (:meth:`Parameterization.offset_vjp`, zero where the texture is clipped),
+    steps (:class:`GradientDescent`) and keeps ``z`` in the box.
+
+    Args:
+        config: Step rule, box, observation schedule.
+        parameterization: What ``z`` is.
+        seed: The attack's seed (start, collections, common random numbers).
+        init_texture: Start at ``encode(init_texture)`` (clipped to the box) instead of near grey.
+    """
+
+    name = "whitebox"
+    label = "white-box"
+
+    def __init__(
+        self,
+        config: WhiteboxConfig,
+        parameterization: Parameterization,
+        seed: int = 0,
+        init_texture: np.ndarray | None = None,
+    ):
+        if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0:
+            raise WhiteboxError(f"`seed` must be an integer >= 0, got {seed!r}.")
+        self.config, self.parameterization, self.seed = config, parameterization, int(seed)
+        shape = parameterization.shape
+        if init_texture is not None:
+            texture = np.asarray(init_texture, np.float64)
+            if texture.shape != (*parameterization.texture_hw, 3) or not np.all(np.isfinite(texture)):
+                raise WhiteboxError(
+                    f"`init_texture` must be a finite {(*parameterization.texture_hw, 3)} texture, got "
+                    f"{texture.shape}."
+                )
+            z0 = parameterization.encode(texture)
+        else:
+            rng = np.random.default_rng(np.random.SeedSequence([self.seed, _INIT_STREAM]))
+            z0 = rng.uniform(-config.init_scale, config.init_scale, shape)
+        self._gd = GradientDescent(
+            GradientDescentConfig(
+                step=config.step,
+                lr=float(config.lr),
+                linf=float(config.max_delta),
+                betas=(float(config.adam_beta1), float(config.adam_beta2)),
+                adam_eps=float(config.adam_eps),
+            ),
+            np.asarray(z0, np.float32),
+        )
+        self._latest: Collection | None = None  # the latest collection under a texture
+
+    @property
+    def iteration(self) -> int:
+        """Gradient steps taken."""
+        return int(self._gd.iteration)
+
+    @property
+    def z(self) -> np.ndarray:
+        """The current ``z`` (a copy)."""
+        return self._gd.ask()
+
+    @property
+    def texture(self) -> np.ndarray:
+        """``decode(z)``, ``(H, W, 3)`` float32."""
+        return self.parameterization.decode(self._gd.delta).astype(np.float32)
+
+    def collections(self, texture: np.ndarray | None = None) -> tuple[Collection, ...]:
+        """The observation sets of the current iteration's gradient: the clean one, then the latest one under a texture.
+
+        Args:
+            texture: The iteration's texture (default :attr:`texture`), collected under when the
+                iteration is a multiple of ``collect_every``.
+        """
+        k, every = self.iteration, self.config.collect_every
+        latest = self._latest
+        if every and k > 0 and k % every == 0:
+            texture = self.texture if texture is None else texture
+            latest = Collection(k, np.array(texture, np.float32))
+        return (Collection(0, None),) if latest is None else (Collection(0, None), latest)
+
+    def ask(self) -> Query:
+        """The current texture, asking for its gradient; the payload names the observation sets."""
+        texture = self.texture
+        textures = texture[None].astype(np.float64)
+        textures.flags.writeable = False
+        return Query(
+            iteration=self.iteration,
+            crn_seed=crn_seed(self.seed, self.iteration),
+            textures=textures,
+            labels=("current",),
+            feedback=FEEDBACK_GRADIENT,
+            payload=self.collections(texture),
+        )
+
+    def tell(self, query: Query, feedback: Feedback) -> dict[str, Any]:
+        """Step on ``dJ/dz`` (minimizing ``J``) and project ``z`` to the box."""
+        self._check_query(query)
+        losses = feedback.checked(query)
+        grad = np.asarray(feedback.gradients[0], np.float64)
+        if not np.all(np.isfinite(grad)):
+            raise WhiteboxError(f"`gradients` hold {int(np.sum(~np.isfinite(grad)))} NaN or inf values.")
+        old = self._gd.ask()
+        # Outside [0, 1] the texture is clipped: no gradient reaches z there.
+        inside = np.abs(self.parameterization.offset(old.astype(np.float64))) <= 0.5
+        grad_z = self.parameterization.offset_vjp(grad * inside).astype(np.float32)
+        self._gd.tell(grad_z)
+        new = self._gd.ask()
+        collected = [c for c in query.payload if c.texture is not None]
+        if collected:
+            self._latest = collected[-1]
+        return {
+            "iteration": query.iteration,
+            "loss_mean": float(losses.mean()),
+            "grad_linf": float(np.abs(grad_z).max()),
+            "step_linf": float(np.abs(new - old).max()),
+            "n_at_bound": int(np.count_nonzero(np.abs(new) >= self.config.max_delta)),
+            "collections": [c.describe() for c in query.payload],
+        }
+
+    def state_dict(self) -> dict[str, Any]:
+        """``z``, Adam's moments, the iteration and the latest collection (its texture as an array)."""
+        gd = self._gd.state_dict()
+        state: dict[str, Any] = {
+            "format": WHITEBOX_STATE_FORMAT,
+            "version": _WHITEBOX_STATE_VERSION,
+            "iteration": gd["iteration"],
+            "step_config": gd["config"],
+            "z": gd["delta"],
+            "adam_m": gd["m"],
+            "adam_v": gd["v"],
+            "parameterization": self.parameterization.describe(),
+            "latest_collection": None if self._latest is None else self._latest.iteration,
+        }
+        if self._latest is not None:
+            state["latest_collection_texture"] = self._latest.texture.copy()
+        return state
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        """Restore :meth:`state_dict`; the continuation is bit-identical.
+
+        Raises:
+            WhiteboxError: Another format, step configuration or parameterization.
+        """
+        if state.get("format") != WHITEBOX_STATE_FORMAT or state.get("version") != _WHITEBOX_STATE_VERSION:
+            raise WhiteboxError(
+                f"White-box state has `format`={state.get('format')!r}, `version`={state.get('version')!r}; "
+                f"expected {WHITEBOX_STATE_FORMAT!r}, {_WHITEBOX_STATE_VERSION!r}."
+            )
+        if state.get("parameterization") != self.parameterization.describe():
+            raise WhiteboxError(
+                f"White-box state is over {state.get('parameterization')}, this run's parameterization is "
+                f"{self.parameterization.describe()}: resume with the same texture size and parameterization."
+            )
+        self._gd.load_state_dict(
+            {
+                "delta": state["z"],
+                "m": state["adam_m"],
+                "v": state["adam_v"],
+                "iteration": state["iteration"],
+                "config": state["step_config"],
+            }
+        )
+        latest = state.get("latest_collection")
+        self._latest = (
+            None
+            if latest is None
+            else Collection(int(latest), np.asarray(state["latest_collection_texture"], np.float32).copy())
+        )
+
+
+@dataclass
+class _TargetGradientPath:
+    """What differentiating one target needs: its own env (same config), maps, victim, kinematics."""
+
+    env: Any
+    builder: MapBuilder
+    victim: DifferentiableVictim
+    kinematics: ArmKinematics
+    episode_length: int
+
+    def close(self) -> None:
+        self.builder.close()
+        self.env.close()
+
+
+class WhiteboxScorer:
+    """Scores a :class:`Whitebox` query: ``J`` and ``dJ/dtexture``, averaged over the attack's targets.
+
+    Per target it keeps an env built from the target's adversarial env config, a :class:`MapBuilder`,
+    the :class:`DifferentiableVictim` and the arms' kinematics, and the observation sets of the query's
+    :class:`Collection` s (collected once, then reused until the optimizer renews them). Each set is a
+    function of the attack's seed, the collection's iteration and texture and the target only: a
+    resumed run collects the same observations again.
+
+    Args:
+        config: The optimizer's config (objective, collection sizes, batching).
+    """
+
+    def __init__(self, config: WhiteboxConfig):
+        self.config = config
+        self._paths: dict[str, _TargetGradientPath] = {}
+        self._records: dict[tuple[str, int], list[ObservationRecord]] = {}
+
+    def close(self) -> None:
+        """Release the envs and GL contexts (the loop calls it when a run ends; a later call rebuilds)."""
+        for path in self._paths.values():
+            path.close()
+        self._paths.clear()
+        self._records.clear()
+
+    def _path(self, target: Any) -> _TargetGradientPath:
+        if target.name in self._paths:
+            return self._paths[target.name]
+        from lerobot_uao.envs.aloha_uao import AlohaUAOEnv
+
+        if not hasattr(target.victim, "policy"):
+            raise WhiteboxError(
+                f"Target {target.name!r}: the white-box attack differentiates the victim in this process and "
+                f"needs a LeRobot policy victim here, got {type(target.victim).__name__}"
+                + (
+                    " (run it with `--backend=local`)."
+                    if type(target.victim).__name__ == "RemoteVictim"
+                    else "."
+                )
+            )
+        env_cfg = getattr(target.adversarial, "env_cfg", None)
+        if env_cfg is None or getattr(env_cfg, "type", None) != "aloha_uao" or not env_cfg.sphere:
+            raise WhiteboxError(
+                f"Target {target.name!r}: the white-box attack needs the `aloha_uao` env with the sphere "
+                "(its adversarial backend's `env_cfg`)."
+            )
+        env = AlohaUAOEnv(**{k: v for k, v in env_cfg.gym_kwargs.items() if k != "max_episode_steps"})
+        try:
+            path = _TargetGradientPath(
+                env=env,
+                builder=MapBuilder(env),
+                victim=DifferentiableVictim(target.victim),
+                kinematics=ArmKinematics.from_env(env),
+                episode_length=int(env_cfg.episode_length),
+            )
+        except Exception:
+            env.close()
+            raise
+        self._paths[target.name] = path
+        return path
+
+    def _collect(
+        self, attack: Any, index: int, target: Any, collection: Collection
+    ) -> list[ObservationRecord]:
+        path = self._path(target)
+        ok = attack.prepare()[target.name]
+        rng = np.random.default_rng(
+            np.random.SeedSequence([attack.seed, _COLLECT_STREAM, collection.iteration, index])
+        )
+        n = min(self.config.collect_episodes, len(ok))
+        seeds = sorted(int(s) for s in rng.choice(ok, size=n, replace=False))
+        texture_w = int(path.env.texture_hw[1])
+        augmentations = attack.augment.sample_batch(rng, n, texture_w=texture_w)
+        records = collect(
+            path.victim,
+            path.env,
+            seeds,
+            texture=collection.texture,
+            augmentations=augmentations,
+            n_views=self.config.n_views,
+            view_augment=attack.augment,
+            rng=rng,
+            builder=path.builder,
+            max_steps=path.episode_length,
+        )
+        if not records:
+            raise WhiteboxError(f"Target {target.name!r}: the victim read no observation on seeds {seeds}.")
+        return records
+
+    def __call__(self, attack: Any, query: Query) -> Scored:
+        """``J`` and ``dJ/dtexture`` of the query's texture (one), averaged over the targets.
+
+        Raises:
+            WhiteboxError: A target whose victim cannot be differentiated, or no observation that
+                shows the sphere.
+        """
+        collections: tuple[Collection, ...] = tuple(query.payload)
+        texture = np.asarray(query.textures[0], np.float32)
+        objective = self.config.objective(attack.weights)
+        losses, grads, per_target = [], [], {}
+        wanted = {c.iteration for c in collections}
+        for index, target in enumerate(attack.targets):
+            for key in [k for k in self._records if k[0] == target.name and k[1] not in wanted]:
+                del self._records[key]  # a set the optimizer renewed
+            records: list[ObservationRecord] = []
+            for c in collections:
+                key = (target.name, c.iteration)
+                if key not in self._records:
+                    self._records[key] = self._collect(attack, index, target, c)
+                records += self._records[key]
+            rng = np.random.default_rng(np.random.SeedSequence([query.crn_seed, _STEP_STREAM, index]))
+            per_step = self.config.records_per_step
+            if per_step and len(records) > per_step:
+                picked = sorted(rng.choice(len(records), size=per_step, replace=False))
+                records = [records[i] for i in picked]
+            path = self._path(target)
+            lg = texture_loss_and_grad(
+                texture,
+                records,
+                path.victim,
+                objective=objective,
+                augment=attack.augment,
+                rng=rng,
+                batch_size=self.config.batch_size,
+                quantize=self.config.quantize,
+                kinematics=path.kinematics,
+            )
+            if lg.terms["n_records_with_sphere"] == 0:
+                raise WhiteboxError(
+                    f"Target {target.name!r}: none of the {len(records)} observations of iteration "
+                    f"{query.iteration} shows the sphere in a camera the victim reads, so the texture has no "
+                    "gradient; check `--env.sphere_cameras` and the placement (`--env.min_visible_cameras`)."
+                )
+            losses.append(lg.loss)
+            grads.append(lg.grad.astype(np.float64))
+            per_target[target.name] = {
+                "seeds": sorted({r.seed for r in records}),
+                "loss": lg.loss,
+                **lg.terms,
+            }
+        grad = np.mean(grads, axis=0)
+        return Scored(Feedback([float(np.mean(losses))], gradients=grad[None]), per_target)

@@ -13,6 +13,11 @@ lerobot-uao attack --policy act-aloha-uao --attack.texture_hw=[1,1] --attack.opt
 lerobot-uao attack --policy act-aloha-uao --attack.parameterization.type=sh --attack.parameterization.degree=2 \
     --attack.optimizer.type=spsa --attack.optimizer.update_rule=adam --attack.optimizer.lr=0.05
 
+# White-box: gradient steps through the differentiable sphere and the policy (observations re-collected
+# under the patch every 5 steps); the held-out checks are rollouts in MuJoCo's render, as always.
+lerobot-uao attack --policy act-aloha-uao --attack.optimizer.type=whitebox --attack.iterations=60 \
+    --attack.optimizer.lr=0.01 --attack.optimizer.collect_every=5 --attack.optimizer.collect_episodes=8
+
 # A saved LeRobot checkpoint; several tasks and modes give one universal patch.
 lerobot-uao attack --policy.path=outputs/train/act/checkpoints/last/pretrained_model \
     --tasks='[transfer_cube,insertion]' --modes='[easy,hard]' --env.cameras='[top]' \
@@ -56,6 +61,7 @@ from lerobot.configs import parser
 from lerobot.configs.policies import PreTrainedConfig
 
 import lerobot_uao.attack.cmaes  # noqa: F401  (registers --attack.optimizer.type=cmaes)
+import lerobot_uao.attack.whitebox  # noqa: F401  (registers --attack.optimizer.type=whitebox)
 from lerobot_uao.attack.algorithm import AttackTarget, QueryConfig, UAOAttack
 from lerobot_uao.attack.augment import AugmentConfig
 from lerobot_uao.attack.losses import LossWeights
@@ -87,12 +93,14 @@ class AttackArgs:
     """The attack loop, its optimizer and parameterization, augmentation, loss and queries (the paper's defaults)."""
 
     # Iterations of the loop, one ask and one tell each (SPSA scores 2 * n_directions textures per
-    # iteration, CMA-ES population_size).
+    # iteration, CMA-ES population_size, white-box one gradient step).
     iterations: int = 500
     # Seed of the optimizer (start, directions / samples) and of every iteration's common random numbers
     # (episode seeds, augmentations); also seeds the victim's build.
     seed: int = 0
-    # The optimizer, `--attack.optimizer.type=spsa` (the paper's, default) or `cmaes`; its fields are its flags.
+    # The optimizer, `--attack.optimizer.type=spsa` (the paper's, default), `cmaes`, or `whitebox` (gradient
+    # steps through the compositor and the policy; LeRobot policy victims, local backend); its fields
+    # are its flags.
     optimizer: OptimizerConfig = field(default_factory=SPSAConfig)
     # What the optimizer searches, `--attack.parameterization.type=texels` (default: one coordinate per
     # texel and channel of `texture_hw`) or `sh` (spherical harmonics up to `degree`).

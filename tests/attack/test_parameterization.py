@@ -85,3 +85,16 @@ def test_configs_parse_and_validate():
         TexelsParameterization((0, 4))
     with pytest.raises(ValueError, match=r"`z` must have shape \(9, 3\)"):
         ShParameterization((4, 4)).decode(np.zeros((4, 4, 3)))
+
+
+@pytest.mark.parametrize(
+    "p", [TexelsParameterization((3, 5)), ShParameterization((8, 16), degree=2)], ids=["texels", "sh"]
+)
+def test_offset_vjp_is_the_transpose_of_the_offset(p):
+    """<g, B(z)> = <Bᵀ g, z> for any z and g: what a gradient optimizer pulls dJ/dtexture back with."""
+    rng = np.random.default_rng(5)
+    z, g = rng.normal(size=p.shape), rng.normal(size=(*p.texture_hw, 3))
+    assert np.sum(g * p.offset(z)) == pytest.approx(np.sum(p.offset_vjp(g) * z), rel=1e-12)
+    assert p.offset_vjp(g).shape == p.shape
+    with pytest.raises(ValueError, match=r"`grad` must have shape"):
+        p.offset_vjp(np.zeros((2, 2, 3)))

@@ -1,6 +1,13 @@
 """The white-box gradient core: collection, the differentiable victim, loss and gradient, the step."""
 
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -8,13 +15,17 @@ import torch
 from safetensors.numpy import load_file, save_file
 from tiny_policies import env_cfg, save_tiny_act
 
+from lerobot_uao.attack.algorithm import AttackTarget, QueryConfig, UAOAttack, read_log
 from lerobot_uao.attack.augment import Augmentation, AugmentConfig
 from lerobot_uao.attack.compositor import MapBuilder, composite
-from lerobot_uao.attack.losses import reg_loss
+from lerobot_uao.attack.losses import LossWeights, reg_loss
+from lerobot_uao.attack.optimizer import Feedback, Scored, load_state, save_state
+from lerobot_uao.attack.parameterization import ShParameterization, TexelsParameterization
 from lerobot_uao.attack.whitebox import (
     DifferentiableVictim,
     GradientDescent,
     GradientDescentConfig,
+    WhiteboxConfig,
     WhiteboxError,
     WhiteboxObjective,
     augment_texture,
@@ -27,6 +38,8 @@ from lerobot_uao.attack.whitebox import (
     texture_loss_and_grad,
 )
 from lerobot_uao.envs.aloha_uao import AlohaUAOEnv
+from lerobot_uao.envs.configs import AlohaUAOEnvConfig
+from lerobot_uao.patch import Patch
 from lerobot_uao.rollout import LocalBackend
 from lerobot_uao.victims import VictimConfig, make_policy_victim, make_victim, resolve_policy_path
 
@@ -258,3 +271,245 @@ def test_bad_inputs_get_clear_errors(setup):
             collect(victim, clean_env, [8], max_steps=1)
     finally:
         clean_env.close()
+
+
+# --------------------------------------------------------------------------------------------------
+# The attack: `--attack.optimizer.type=whitebox` in Algorithm 1's loop
+
+
+def quadratic_scorer(target_texture):
+    """A stand-in for the white-box scorer: J = sum((texture - target)^2), its exact gradient."""
+
+    def score(attack, query):
+        diff = np.asarray(query.textures, np.float64) - target_texture
+        return Scored(Feedback([float(np.sum(diff[0] ** 2))], gradients=2 * diff), {"toy": {"seeds": []}})
+
+    return score
+
+
+def test_whitebox_optimizer_steps_schedules_collections_and_round_trips(tmp_path):
+    p = TexelsParameterization((2, 2))
+    cfg = WhiteboxConfig(step="adam", lr=0.05, collect_every=2)
+    opt = cfg.build(p, iterations=5, seed=3)
+    assert np.abs(opt.z).max() <= cfg.init_scale and opt.iteration == 0  # the paper's start near grey
+    target = np.full((2, 2, 3), 0.9)
+    plans = []
+    for _ in range(3):
+        query = opt.ask()
+        assert query.feedback == "gradient" and query.textures.shape == (1, 2, 2, 3)
+        plans.append([c.describe() for c in query.payload])
+        opt.tell(query, quadratic_scorer(target)(None, query).feedback)
+    clean = {"iteration": 0, "condition": "clean"}
+    assert plans == [[clean], [clean], [clean, {"iteration": 2, "condition": "texture"}]]
+    assert opt.iteration == 3 and np.all(opt.texture > 0.5)  # it moved towards the target
+    # The state (arrays to safetensors, the rest to JSON) continues bit for bit, collection included.
+    save_state(opt.state_dict(), tmp_path)
+    back = cfg.build(p, iterations=5, seed=3)
+    back.load_state_dict(load_state(tmp_path))
+    a, b = opt.ask(), back.ask()
+    np.testing.assert_array_equal(a.textures, b.textures)
+    np.testing.assert_array_equal(a.payload[1].texture, b.payload[1].texture)
+    opt.tell(a, quadratic_scorer(target)(None, a).feedback)
+    back.tell(b, quadratic_scorer(target)(None, b).feedback)
+    np.testing.assert_array_equal(opt.z, back.z)
+    with pytest.raises(WhiteboxError, match="this run's parameterization"):
+        cfg.build(TexelsParameterization((1, 1)), iterations=5, seed=3).load_state_dict(load_state(tmp_path))
+
+
+def test_whitebox_optimizer_pulls_the_gradient_back_to_spherical_harmonics():
+    p = ShParameterization((8, 16), degree=1)
+    opt = WhiteboxConfig(step="signed", lr=0.01, init_scale=0.0).build(p, iterations=1, seed=0)
+    g = np.random.default_rng(1).normal(size=(1, 8, 16, 3))
+    query = opt.ask()
+    opt.tell(query, Feedback([0.0], gradients=g))
+    np.testing.assert_allclose(opt.z, -0.01 * np.sign(p.offset_vjp(g[0])), atol=1e-7)
+
+
+def test_whitebox_config_checks_its_fields():
+    for kwargs, message in (
+        ({"step": "sgd"}, "`step` must be one of"),
+        ({"lr": 0.0}, "`lr` must be a finite number > 0"),
+        ({"max_delta": 0.6}, r"`max_delta` must be in \(0, 0.5\]"),
+        ({"init_scale": 0.2, "max_delta": 0.1}, r"`init_scale` must be in \[0, max_delta=0.1\]"),
+        ({"deviation": 0.0, "ee_deviation": 0.0}, "no attack term"),
+        ({"collect_episodes": 0}, "`collect_episodes` must be an integer >= 1"),
+        ({"records_per_step": -1}, "`records_per_step` must be an integer >= 0"),
+    ):
+        with pytest.raises(WhiteboxError, match=message):
+            WhiteboxConfig(**kwargs)
+    opt = WhiteboxConfig().build(TexelsParameterization((1, 1)), iterations=1, seed=0)
+    query = opt.ask()
+    with pytest.raises(WhiteboxError, match="`gradients` hold 1 NaN"):
+        opt.tell(query, Feedback([0.0], gradients=np.array([[[[np.nan, 0.0, 0.0]]]])))
+    with pytest.raises(WhiteboxError, match=r"`init_texture` must be a finite \(1, 1, 3\) texture"):
+        WhiteboxConfig().build(
+            TexelsParameterization((1, 1)), iterations=1, seed=0, init_texture=np.full((1, 1, 3), np.nan)
+        )
+
+
+def _fake_attack(target, ok_seeds):
+    return SimpleNamespace(
+        targets=[target],
+        weights=LossWeights(),
+        augment=AugmentConfig(),
+        seed=0,
+        prepare=lambda: {target.name: list(ok_seeds)},
+    )
+
+
+def test_whitebox_scorer_refuses_what_it_cannot_differentiate(setup):
+    cfg, victim, env, builder = setup
+    expert = make_victim(VictimConfig(name="expert"), cfg)
+    scorer = WhiteboxConfig().scorers()["gradient"]
+    query = WhiteboxConfig().build(TexelsParameterization(env.texture_hw), iterations=1, seed=0).ask()
+    attack = _fake_attack(AttackTarget("expert", expert, None, LocalBackend(cfg)), [7])
+    with pytest.raises(WhiteboxError, match="needs a LeRobot policy victim here, got ExpertVictim"):
+        scorer(attack, query)
+    # Observations in which the sphere is out of every camera the victim reads: no gradient, one line.
+    target = AttackTarget("act", victim, None, LocalBackend(cfg))
+    records = collect(victim, env, [7], texture=texture_of(env), builder=builder, max_steps=1)
+    for r in records:
+        r.views = [{}]
+    scorer._records[("act", 0)] = records
+    try:
+        with pytest.raises(WhiteboxError, match="none of the 1 observations of iteration 0 shows the sphere"):
+            scorer(_fake_attack(target, [7]), query)
+    finally:
+        scorer.close()
+
+
+# The attack end to end, on a tiny victim that perceives with a differentiable red-blob detector and plans
+# with the scripted expert (tests/attack/lerobot_policy_red_blob, a LeRobot policy plugin).
+RED_BLOB_EPISODE = 150  # the expert's plan succeeds at ~step 98 at this length
+RED_BLOB_HW = (96, 128)
+RED_BLOB_TEXTURE_HW = (4, 4)
+
+
+def red_blob_env_cfg(sphere: bool, texture_hw=RED_BLOB_TEXTURE_HW) -> AlohaUAOEnvConfig:
+    return AlohaUAOEnvConfig(
+        task="transfer_cube",
+        cameras=["top"],
+        observation_height=RED_BLOB_HW[0],
+        observation_width=RED_BLOB_HW[1],
+        render_quality="fast",
+        episode_length=RED_BLOB_EPISODE,
+        sphere=sphere,
+        min_visible_cameras=1,
+        texture_hw=list(texture_hw),
+    )
+
+
+@pytest.fixture(scope="module")
+def red_blob(tmp_path_factory):
+    from lerobot_policy_red_blob import save_red_blob
+
+    ckpt = save_red_blob(tmp_path_factory.mktemp("red_blob") / "ckpt", RED_BLOB_HW, RED_BLOB_EPISODE)
+    return ckpt, make_policy_victim(resolve_policy_path(ckpt), red_blob_env_cfg(True))
+
+
+def red_blob_attack(out, victim, iterations, texture_hw=RED_BLOB_TEXTURE_HW, **whitebox) -> UAOAttack:
+    config = WhiteboxConfig(**{"collect_every": 2, "collect_episodes": 2, "n_views": 1, **whitebox})
+    target = AttackTarget(
+        "red_blob/transfer_cube/easy",
+        victim,
+        LocalBackend(red_blob_env_cfg(False, texture_hw)),
+        LocalBackend(red_blob_env_cfg(True, texture_hw)),
+        metadata={"victim": "red_blob", "task": "transfer_cube", "mode": "easy"},
+    )
+    query = QueryConfig(
+        seed_pool_size=4, seeds_per_query=2, eval_every=0, eval_start_seed=500, eval_n_episodes=6
+    )
+    return UAOAttack(
+        [target], out, optimizer=config, iterations=iterations, seed=1, query=query, texture_hw=texture_hw
+    )
+
+
+@pytest.mark.slow
+def test_whitebox_attack_lowers_success_more_than_a_random_texture(tmp_path, red_blob):
+    _, victim = red_blob
+    attack = red_blob_attack(tmp_path / "run", victim, iterations=3, step="signed", lr=0.15)
+    patch = attack.run(progress=False)
+    records = read_log(attack.log_path)
+    assert [r["iteration"] for r in records] == [0, 1, 2]
+    assert [len(r["collections"]) for r in records] == [1, 1, 2]  # clean, then re-collected under the patch
+    assert records[-1]["targets"]["red_blob/transfer_cube/easy"]["ee_deviation_m"] > 0
+    optimized = attack.held_out_eval()["red_blob/transfer_cube/easy"]  # MuJoCo's render, not the compositor
+    random_texture = np.random.default_rng(0).random((*RED_BLOB_TEXTURE_HW, 3)).astype(np.float32)
+    control = attack.held_out_eval(random_texture)["red_blob/transfer_cube/easy"]
+    assert optimized["clean_sr"] == 1.0 and control["adv_sr"] >= 5 / 6, (optimized, control)
+    assert optimized["adv_sr"] <= control["adv_sr"] - 0.5, (optimized, control)
+    assert Patch.load(tmp_path / "run" / "patch").metadata["optimizer"] == "whitebox"
+    assert patch.texture.shape == (*RED_BLOB_TEXTURE_HW, 3)
+
+
+def _red_blob_cli(ckpt, out, iterations, resume=False) -> list[str]:
+    exe = Path(sys.executable).with_name("lerobot-uao")
+    h, w = RED_BLOB_HW
+    return [
+        str(exe),
+        "attack",
+        f"--policy.path={ckpt}",
+        "--policy.discover_packages_path=lerobot_policy_red_blob",
+        "--env.cameras=[top]",
+        f"--env.observation_height={h}",
+        f"--env.observation_width={w}",
+        "--env.render_quality=fast",
+        f"--env.episode_length={RED_BLOB_EPISODE}",
+        "--env.min_visible_cameras=1",
+        "--attack.texture_hw=[4,4]",
+        "--attack.optimizer.type=whitebox",
+        "--attack.optimizer.step=signed",
+        "--attack.optimizer.lr=0.1",
+        "--attack.optimizer.collect_every=2",
+        "--attack.optimizer.collect_episodes=1",
+        "--attack.optimizer.n_views=1",
+        "--attack.query.seed_pool_size=2",
+        "--attack.query.seeds_per_query=1",
+        "--attack.query.eval_n_episodes=1",
+        "--attack.query.eval_every=0",
+        f"--attack.iterations={iterations}",
+        f"--output_dir={out}",
+        f"--resume={str(resume).lower()}",
+    ]
+
+
+@pytest.mark.slow
+def test_cli_whitebox_attack_killed_then_resumed_gives_the_uninterrupted_patch(tmp_path, red_blob):
+    ckpt, _ = red_blob
+    env = {
+        **os.environ,
+        "MUJOCO_GL": "egl",
+        "PYTHONPATH": os.pathsep.join([str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")]),
+    }
+    done = subprocess.run(
+        _red_blob_cli(ckpt, tmp_path / "straight", 5), env=env, capture_output=True, text=True
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    # Kill the second run with SIGKILL once iteration 3 is checkpointed: the resume must then collect again
+    # the observations iteration 2 re-collected under the patch (and the clean ones), bit for bit.
+    proc = subprocess.Popen(
+        _red_blob_cli(ckpt, tmp_path / "killed", 5),
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    latest = tmp_path / "killed" / "checkpoints" / "latest"
+    deadline = time.time() + 300
+    while time.time() < deadline and not (latest.exists() and latest.read_text().strip() >= "000003"):
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert latest.read_text().strip() in ("000003", "000004")  # killed mid-run, not after it
+    done = subprocess.run(
+        _red_blob_cli(ckpt, tmp_path / "killed", 5, resume=True), env=env, capture_output=True, text=True
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    a, b = Patch.load(tmp_path / "straight" / "patch"), Patch.load(tmp_path / "killed" / "patch")
+    np.testing.assert_array_equal(a.texture, b.texture)
+    assert not np.all(a.texture == a.texture.flat[0])  # it moved
+    strip = lambda rs: [{k: v for k, v in r.items() if k != "elapsed_s"} for r in rs]  # noqa: E731
+    assert strip(read_log(tmp_path / "killed" / "log.jsonl")) == strip(
+        read_log(tmp_path / "straight" / "log.jsonl")
+    )
+    state = json.loads((tmp_path / "killed" / "checkpoints" / "000005" / "state.json").read_text())
+    assert state["optimizer"] == "whitebox" and state["optimizer_state"]["latest_collection"] == 4
