@@ -1,4 +1,4 @@
-"""The gradient core of the white-box texture attack: observations, a differentiable victim, loss and gradient.
+"""The white-box texture attack: observations, a differentiable victim, loss and gradient, the optimizer.
 
 The black-box attack (:mod:`lerobot_uao.attack.spsa`) scores a texture by closed-loop rollouts. The
 white-box attack differentiates instead: it collects the observations the victim reads along its
@@ -32,13 +32,28 @@ Pieces, each a function or a small value object an optimizer loop can drive:
   exactly as :meth:`~lerobot_uao.attack.augment.Augmentation.apply_to_texture` does).
 * :class:`GradientDescent` is the small optimizer state (δ, iteration, Adam moments) with ask / tell
   and a ``state_dict`` of plain arrays and numbers (safetensors + JSON, no pickle).
+* The attack, ``lerobot-uao attack --attack.optimizer.type=whitebox``: :class:`WhiteboxConfig` (its
+  flags), :class:`Whitebox` (the optimizer of the seam, :mod:`lerobot_uao.attack.optimizer`: each
+  iteration asks for the gradient of the current texture over the observation sets it names, a
+  :class:`Collection` each: the clean one, and the latest one re-collected under the texture every
+  ``collect_every`` iterations) and :class:`WhiteboxScorer` (what answers those queries: it collects
+  the sets, once each, and averages ``J`` and ``dJ/dtexture`` over the attack's targets, so several
+  victims, tasks and modes give one universal patch, as Algorithm 1 does). The loop's outputs are the
+  black-box attack's: patch, ``log.jsonl``, checkpoints, bit-identical ``--resume``; its held-out
+  checks are rollouts in MuJoCo's render.
 
 The objective (minimized)
 -------------------------
-``J = −λ_dev · L_dev + λ_reg · L_reg(δ)``, where, for a record with clean chunk ``a⁰`` and attacked
-chunk ``a`` (``T`` steps of unnormalized joint targets, radians, grippers in [0, 1])::
+``J = −λ_dev · L_dev − λ_ee · L_ee + λ_reg · L_reg(δ)``, where, for a record with clean chunk ``a⁰`` and
+attacked chunk ``a`` (``T`` steps of unnormalized joint targets, radians, grippers in [0, 1])::
 
     L_dev = Σ_t w_t sqrt(‖a_t − a⁰_t‖² + ε²) / Σ_t w_t,    w_t = exp(α t / T),  t = 1..T
+    L_ee  = Σ_t w_t sqrt(‖EE(a_t) − EE(a⁰_t)‖² + ε²) / Σ_t w_t / s
+
+with ``EE`` both grippers' positions (the 6-vector) where the arms' forward kinematics puts the
+commanded joints (:class:`~lerobot_uao.attack.kinematics.ArmKinematics`) and ``s`` = ``ee_scale_m``
+(2 cm: ``L_ee = 1`` is a chunk that commands the grippers, time-weighted, 2 cm off the clean ones,
+about the half-width of the cube the grasp must hit),
 
 averaged over records, and ``L_reg = ‖δ‖_∞ + γ TV(δ)`` is the paper's regularizer
 (:func:`lerobot_uao.attack.losses.reg_loss`, same γ and TV reduction). Why this one: a chunked policy
@@ -46,8 +61,12 @@ executes its chunk open loop, so the predicted chunk *is* the commanded trajecto
 read; its deviation from the clean chunk is the differentiable counterpart of the paper's ``L_traj``
 (same time weights ``exp(α t / T)``, favouring late deviations that compound) and the way to its
 ``L_task`` (a chunk that steers the gripper away fails the grasp), whereas success and shake are
-functions of closed-loop rollouts with no gradient. ``ε`` keeps the gradient defined where the two
-chunks coincide.
+functions of closed-loop rollouts with no gradient. ``L_ee`` measures that deviation where the task is
+decided, at the grippers, in metres, as the paper's ``L_traj`` and TD do; ``L_dev`` weighs a radian of
+every joint alike (at the start pose a radian of the elbow moves the gripper 43 cm, one of the forearm
+roll 4 cm, one of the wrist rotation, about the gripper's own axis, not at all). The attack's
+default is ``L_ee`` alone (``--attack.optimizer.ee_deviation=1``, ``deviation=0``). ``ε`` keeps the
+gradient defined where the two chunks coincide.
 
 The 8-bit texture
 -----------------

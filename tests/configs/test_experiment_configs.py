@@ -24,6 +24,7 @@ POLICY_PATHS = {
     "insertion_colour_attack.json": "results/insertion_victim_long",
     "insertion_colour_eval.json": "results/insertion_victim_long",
     "insertion_colour_export.json": "results/insertion_victim_long",
+    "whitebox128_insertion_transfer_eval.json": "results/insertion_victim_long",
 }
 
 
