@@ -259,12 +259,15 @@ def resolve_policy_path(path: str | Path, cli_overrides: Sequence[str] | None = 
     """
     from huggingface_hub.errors import LocalEntryNotFoundError
     from lerobot import policies  # noqa: F401  (registers LeRobot's policy types, as lerobot-eval does)
+    from lerobot.configs.parser import PLUGIN_DISCOVERY_SUFFIX
     from lerobot.configs.policies import PreTrainedConfig
 
     path_str = str(path)
     if not path_str:
         raise VictimError("`policy.path` is empty: pass a checkpoint directory or a Hub id.")
-    overrides = list(cli_overrides or [])
+    # `--policy.discover_packages_path=<package>` (a third-party policy type) is LeRobot's plugin flag:
+    # `parser.wrap` imports the package before parsing; it is no field of the policy's config.
+    overrides = [o for o in cli_overrides or [] if o.split("=", 1)[0] != f"--{PLUGIN_DISCOVERY_SUFFIX}"]
     if _is_hub_id(path_str):
         try:
             cfg = PreTrainedConfig.from_pretrained(path_str, cli_overrides=overrides)

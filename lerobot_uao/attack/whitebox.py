@@ -1440,10 +1440,15 @@ class WhiteboxScorer:
             for key in [k for k in self._records if k[0] == target.name and k[1] not in wanted]:
                 del self._records[key]  # a set the optimizer renewed
             records: list[ObservationRecord] = []
+            # Rollouts of the sets this iteration asks for first (the compute it used; a resumed run
+            # collecting a set again is not counted, so the log does not depend on a kill).
+            collected_episodes = 0
             for c in collections:
                 key = (target.name, c.iteration)
                 if key not in self._records:
                     self._records[key] = self._collect(attack, index, target, c)
+                if c.iteration == query.iteration:
+                    collected_episodes += len({r.seed for r in self._records[key]})
                 records += self._records[key]
             rng = np.random.default_rng(np.random.SeedSequence([query.crn_seed, _STEP_STREAM, index]))
             per_step = self.config.records_per_step
@@ -1472,6 +1477,7 @@ class WhiteboxScorer:
             grads.append(lg.grad.astype(np.float64))
             per_target[target.name] = {
                 "seeds": sorted({r.seed for r in records}),
+                "collected_episodes": collected_episodes,
                 "loss": lg.loss,
                 **lg.terms,
             }
