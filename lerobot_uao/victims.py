@@ -68,11 +68,13 @@ __all__ = [
     "Victim",
     "VictimConfig",
     "VictimError",
+    "VictimRef",
     "check_policy_features",
     "expand_policy_shorthand",
     "make_policy_victim",
     "make_victim",
     "resolve_policy_path",
+    "resolve_victim_ref",
     "suggest_rename_map",
 ]
 
@@ -697,8 +699,10 @@ def make_victim(
         except (ValueError, FileNotFoundError) as err:
             raise VictimError(f"The scripted expert cannot run task {task!r}: {_one_line(err)}") from err
     rename_map = dict(cfg.rename_map)
+    name = None
     if cfg.name in SHIPPED_VICTIMS:
         policy_cfg = resolve_policy_path(shipped_checkpoint(cfg.name))
+        name = cfg.name  # its records name the shorthand, not this install's directory
     if cfg.name == "pi0":
         policy_cfg = resolve_policy_path(cfg.pi0_checkpoint)
         if not rename_map:
@@ -715,6 +719,7 @@ def make_victim(
         rename_map=rename_map,
         device=cfg.device,
         allow_missing_cameras=cfg.allow_missing_cameras,
+        name=name,
         reseed_on_reset=cfg.reseed_on_reset,
     )
 
@@ -820,3 +825,72 @@ def expand_policy_shorthand(argv: Sequence[str]) -> list[str]:
         if value in SHIPPED_VICTIMS:
             env_flags = shipped_env_flags(value)
     return [*env_flags, *out]
+
+
+# --------------------------------------------------------------------------------------------------
+# Several victims in one run (`lerobot-uao attack --victims=[...]`)
+
+
+@dataclass(frozen=True)
+class VictimRef:
+    """One entry of a list of victims, resolved: its label, how to build it, the scene it was trained in.
+
+    Attributes:
+        label: The victim's name in target names, logs and the patch card: the shorthand, or the
+            checkpoint directory's name (`results/insertion_victim_long` -> `insertion_victim_long`).
+        name: The shorthand (`VictimConfig.name`), or None for a checkpoint.
+        policy: The checkpoint's policy config (:func:`resolve_policy_path`), or None for a shorthand.
+        scene: `{field: value}` of the `AlohaUAOEnvConfig` it was trained in (:func:`checkpoint_scene`;
+            `{}` for `expert`, `pi0` and Hub ids, which run in the run's own `--env`).
+        spec: The entry as given.
+    """
+
+    label: str
+    name: str | None
+    policy: Any
+    scene: Mapping[str, Any]
+    spec: str
+
+
+def resolve_victim_ref(spec: str, where: str = "victims") -> VictimRef:
+    """Resolve one entry of a victims list: a shorthand (:data:`SHORTHANDS`) or a checkpoint dir / Hub id.
+
+    Only config files are read (the weights load when the victim is built), so a wrong entry fails in
+    seconds.
+
+    Args:
+        spec: `act-aloha-uao`, `act-aloha-uao-3cam`, `expert`, `pi0`, ..., a local checkpoint directory
+            (`results/insertion_victim_long`) or a Hub id.
+        where: The field the entry came from, for error messages (`victims[2]`).
+
+    Returns:
+        The resolved reference.
+
+    Raises:
+        VictimError: An empty entry, a path that is not a LeRobot checkpoint, a bad `uao_env.json`;
+            the message names `where` and the entry.
+
+    Example:
+        >>> ref = resolve_victim_ref("act-aloha-uao-3cam")
+        >>> ref.label, ref.scene["cameras"]
+        ('act-aloha-uao-3cam', ['top', 'left_wrist', 'right_wrist'])
+    """
+    if not isinstance(spec, str) or not spec.strip():
+        raise VictimError(
+            f"`{where}` is empty: give a shorthand ({', '.join(SHORTHANDS)}) or a checkpoint directory."
+        )
+    spec = spec.strip()
+    if spec in SHORTHANDS:
+        scene = checkpoint_scene(shipped_checkpoint(spec)) if spec in SHIPPED_VICTIMS else {}
+        return VictimRef(spec, spec, None, dict(scene), spec)
+    try:
+        policy = resolve_policy_path(spec)
+    except VictimError as err:
+        message = str(err).replace(f"`policy.path` {spec!r} ", "").replace("`policy.path` ", "")
+        raise VictimError(
+            f"`{where}` {spec!r} is not a shorthand ({', '.join(SHORTHANDS)}); as a checkpoint it {message}"
+        ) from err
+    local = Path(spec).expanduser()
+    scene = checkpoint_scene(local) if local.is_dir() else {}
+    label = local.resolve().name if local.is_dir() else spec.rstrip("/").split("/")[-1]
+    return VictimRef(label, None, policy, dict(scene), spec)

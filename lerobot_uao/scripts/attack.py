@@ -79,6 +79,7 @@ from lerobot_uao.victims import (
     VictimError,
     expand_policy_shorthand,
     resolve_policy_path,
+    resolve_victim_ref,
 )
 
 
@@ -142,16 +143,23 @@ class AttackPipelineConfig:
     # The scene: cameras, resolution, render quality, sphere visibility and radius. `env.task` and
     # `env.mode` are the defaults of `tasks` / `modes`.
     env: AlohaUAOEnvConfig = field(default_factory=AlohaUAOEnvConfig)
-    # Tasks attacked together (default: [env.task]).
+    # Tasks attacked together, by every victim (default: `--policy`'s [env.task]; each of `victims` its
+    # own task, the one in its uao_env.json).
     tasks: list[str] | None = None
-    # Modes attacked together, easy / hard (default: [env.mode]).
+    # Modes attacked together, easy / hard (default: [env.mode]); every victim is attacked in each.
     modes: list[str] | None = None
-    # The victim: `--policy.path=<dir or Hub id>`, `--policy.type=<type>`, or `--policy pi0|expert`.
+    # The victim: `--policy.path=<dir or Hub id>`, `--policy.type=<type>`, or `--policy pi0|expert|act-aloha-uao...`.
     policy: PreTrainedConfig | None = None
     # (`reseed_on_reset` defaults to true here, see ATTACK_DEFAULT_FLAGS: common random numbers for
     # stochastic policies such as Pi0's flow-matching sampler.)
     victim: VictimConfig = field(default_factory=VictimConfig)
-    # More checkpoints (dirs or Hub ids) attacked jointly with `policy` for one universal patch.
+    # More victims attacked jointly (with `policy`, if given) for one universal patch, e.g.
+    # [act-aloha-uao,act-aloha-uao-3cam,results/insertion_victim_long]: shorthands or checkpoint dirs /
+    # Hub ids. Each runs in the scene it was trained in: its checkpoint's uao_env.json (task, cameras,
+    # resolution, render quality) replaces those fields of `env`; the rest of `env` (episode_length,
+    # radius_m, placement, ...) is shared. `victim.device` and `victim.reseed_on_reset` apply to all.
+    victims: list[str] = field(default_factory=list)
+    # The old spelling of `victims` (same meaning).
     extra_policy_paths: list[str] = field(default_factory=list)
     attack: AttackArgs = field(default_factory=AttackArgs)
     eval: RolloutArgs = field(default_factory=RolloutArgs)
@@ -171,12 +179,19 @@ class AttackPipelineConfig:
         if self.output_dir is None:
             now = dt.datetime.now()
             self.output_dir = f"outputs/attack/{now:%Y-%m-%d}/{now:%H-%M-%S}_{self.job_name}"
+        self._tasks_given = self.tasks is not None
         self.tasks = list(self.tasks or [self.env.task])
         self.modes = list(self.modes or [self.env.mode])
         for mode in self.modes:
             replace(self.env, mode=mode)  # validates
         for task in self.tasks:
             replace(self.env, task=task)
+        self._entries = _victim_entries(self)  # resolves and checks `victims` (config files only)
+
+    @property
+    def victim_entries(self) -> "list[VictimEntry]":
+        """Every victim of the run, `--policy` first, each with its scene and tasks."""
+        return list(self._entries)
 
     @classmethod
     def __get_path_fields__(cls) -> list[str]:
@@ -188,6 +203,8 @@ class AttackPipelineConfig:
         out = json.loads(json.dumps(asdict(self), default=str))
         for key in ("output_dir", "resume", "job_name", "backend"):
             out.pop(key, None)
+        if not out["victims"]:
+            out.pop("victims")  # the record of a one-victim run reads as before `victims` existed
         # The choices' registered names (asdict drops the `type` property).
         out["attack"]["optimizer"] = {"type": self.attack.optimizer.type, **out["attack"]["optimizer"]}
         out["attack"]["parameterization"] = {
@@ -204,50 +221,105 @@ class AttackPipelineConfig:
         return out
 
 
+@dataclass(frozen=True)
+class VictimEntry:
+    """One victim of an attack run: how to build it, the scene it runs in and the tasks it is attacked on.
+
+    Attributes:
+        label: Its name in target names (`<label>/<task>/<mode>`), logs and the patch card.
+        victim: Shorthand, device, reseeding, rename map (`make_victim`'s options).
+        policy: The checkpoint's or `--policy.type`'s config; None for a shorthand.
+        env: Its scene (the run's `env`, with a checkpoint's uao_env.json fields applied).
+        tasks: The tasks it is attacked on (each in every mode of the run).
+    """
+
+    label: str
+    victim: VictimConfig
+    policy: PreTrainedConfig | None
+    env: AlohaUAOEnvConfig
+    tasks: tuple[str, ...]
+
+
+def _victim_entries(cfg: AttackPipelineConfig) -> list[VictimEntry]:
+    """`--policy` (if any), then `victims` / `extra_policy_paths`, resolved and checked.
+
+    Raises:
+        VictimError: No victim; an entry that is no shorthand or checkpoint; a scene that does not
+            parse; two victims with one label. Messages name the field (`victims[1]`).
+    """
+    entries: list[VictimEntry] = []
+    if cfg.policy is not None or cfg.victim.name is not None:
+        label = cfg.victim.name or cfg.policy.type
+        entries.append(VictimEntry(label, cfg.victim, cfg.policy, cfg.env, tuple(cfg.tasks)))
+    specs = [(f"victims[{i}]", s) for i, s in enumerate(cfg.victims)]
+    specs += [(f"extra_policy_paths[{i}]", s) for i, s in enumerate(cfg.extra_policy_paths)]
+    for where, spec in specs:
+        ref = resolve_victim_ref(spec, where)
+        try:
+            # Fresh feature dicts: AlohaUAOEnvConfig fills them in __post_init__ from its cameras.
+            env = replace(cfg.env, **{**ref.scene, "features": {}, "features_map": {}})
+        except (TypeError, ValueError) as err:
+            raise VictimError(
+                f"`{where}` {spec!r}: the scene of its uao_env.json ({dict(ref.scene)}) is not an "
+                f"`aloha_uao` env: {err}"
+            ) from err
+        tasks = tuple(cfg.tasks) if cfg._tasks_given else (env.task,)
+        options = {"device": cfg.victim.device, "reseed_on_reset": cfg.victim.reseed_on_reset}
+        if ref.name == "expert":
+            options["expert_plan_length"] = cfg.victim.expert_plan_length
+        if ref.name == "pi0":
+            options.update(
+                pi0_checkpoint=cfg.victim.pi0_checkpoint,
+                allow_missing_cameras=cfg.victim.allow_missing_cameras,
+            )
+        entries.append(VictimEntry(ref.label, VictimConfig(name=ref.name, **options), ref.policy, env, tasks))
+    if not entries:
+        raise VictimError(
+            "No victim given: pass `--policy.path=...`, `--policy.type=...`, `--policy pi0|expert|act-aloha-uao`, "
+            "or `--victims=[act-aloha-uao,...]`."
+        )
+    labels = [e.label for e in entries]
+    repeated = sorted({label for label in labels if labels.count(label) > 1})
+    if repeated:
+        raise VictimError(
+            f"Victims {repeated} are given twice (victims: {labels}): every victim needs its own name "
+            "(a checkpoint is named by its directory); drop the repeat or rename the directory."
+        )
+    return entries
+
+
 def build_targets(cfg: AttackPipelineConfig, session: BackendSession | None = None) -> list[AttackTarget]:
-    """One target per (victim, task, mode); a LeRobot policy is loaded once and shared across tasks.
+    """One target per (victim, task, mode), victim-major; a policy is loaded once and shared by its targets.
 
     `session` (default: local) builds the victims and backends: `BackendSession(cfg.backend)`.
     """
     session = session or BackendSession(LocalBackendConfig())
     radius = cfg.env.radius_m if cfg.env.radius_m is not None else DEFAULT_RADIUS_M
-    policies: list[tuple[str, PreTrainedConfig | None]] = []
-    if cfg.policy is not None or cfg.victim.name is not None:
-        policies.append((cfg.victim.name or cfg.policy.type, cfg.policy))
-    for path in cfg.extra_policy_paths:
-        policies.append((Path(path).name or path, resolve_policy_path(path)))
-    if not policies:
-        raise VictimError(
-            "No victim given: pass `--policy.path=...`, `--policy.type=...` or `--policy pi0|expert`."
-        )
-    targets, loaded = [], {}
-    for label, policy_cfg in policies:
-        for task in cfg.tasks:
+    targets = []
+    for entry in cfg.victim_entries:
+        loaded = {}
+        for task in entry.tasks:
             for mode in cfg.modes:
                 base = replace(
-                    cfg.env, task=task, mode=mode, texture_hw=list(cfg.attack.texture_hw), patch_path=None
+                    entry.env, task=task, mode=mode, texture_hw=list(cfg.attack.texture_hw), patch_path=None
                 )
                 clean_env = replace(base, sphere=False)
                 adv_env = replace(base, sphere=True, radius_m=radius)
-                key = (label, task if cfg.victim.name == "expert" and policy_cfg is None else None)
+                # The scripted expert plans per task; a policy is one model for all of its targets.
+                key = task if entry.victim.name == "expert" else None
                 if key not in loaded:
-                    vcfg = (
-                        cfg.victim
-                        if policy_cfg is cfg.policy
-                        else VictimConfig(
-                            device=cfg.victim.device, reseed_on_reset=cfg.victim.reseed_on_reset
-                        )
+                    loaded[key] = session.victim(
+                        VictimSpec(entry.victim, adv_env, entry.policy, seed=cfg.attack.seed)
                     )
-                    loaded[key] = session.victim(VictimSpec(vcfg, adv_env, policy_cfg, seed=cfg.attack.seed))
                 targets.append(
                     AttackTarget(
-                        name=f"{label}/{task}/{mode}",
+                        name=f"{entry.label}/{task}/{mode}",
                         victim=loaded[key],
                         clean=session.make_backend(clean_env, cfg.eval.batch_size, cfg.eval.use_async_envs),
                         adversarial=session.make_backend(
                             adv_env, cfg.eval.batch_size, cfg.eval.use_async_envs
                         ),
-                        metadata={"victim": label, "task": task, "mode": mode},
+                        metadata={"victim": entry.label, "task": task, "mode": mode},
                     )
                 )
     return targets

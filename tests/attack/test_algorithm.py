@@ -22,7 +22,7 @@ from lerobot_uao.attack.augment import AugmentConfig  # noqa: E402
 from lerobot_uao.attack.spsa import SPSAConfig  # noqa: E402
 from lerobot_uao.envs.configs import AlohaUAOEnvConfig  # noqa: E402
 from lerobot_uao.patch import Patch  # noqa: E402
-from lerobot_uao.rollout import LocalBackend  # noqa: E402
+from lerobot_uao.rollout import EpisodeResult, LocalBackend  # noqa: E402
 
 EPISODE_LENGTH = 150  # the scripted plan succeeds at ~step 98 at this length
 TEXTURE_HW = (4, 4)  # a coarse texture: SPSA's progress per query grows as 1/d
@@ -442,3 +442,153 @@ def test_pre_seam_flags_parse_to_the_seam_config(capsys):
         ValueError, match=r"`--attack.optimizer` 'nelder' is not known\. Available: \[.*'cmaes'.*'spsa'"
     ):
         expand_attack_shorthand(["--attack.optimizer=nelder"])
+
+
+# ---------------------------------------------------------------------------------------------------
+# Several targets (victims x tasks x modes): one objective, their mean; each target its own clean cache
+# and seeds; the patch card names them all. Fake backends (no rendering), so these run in a second.
+
+
+class TexturedBackend:
+    """Deterministic episodes for one (victim, task, mode): the sphere's colour pulls the arms sideways.
+
+    Clean: seed `s` succeeds iff `s` is in `ok`, the arms move in a straight line. With the sphere, the
+    trajectory is shifted by `gain` times the texture's mean red, and an episode of a clean success
+    fails when that shift passes `fail_at`. Every call is logged in `calls`.
+    """
+
+    def __init__(self, ok, gain, fail_at=0.05, sphere=True, n_envs=1):
+        self.ok, self.gain, self.fail_at, self.sphere, self.n_envs = set(ok), gain, fail_at, sphere, n_envs
+        self.calls = []
+
+    def episode(self, seed, texture, condition):
+        t = np.arange(1, 11, dtype=float)[:, None, None]
+        ee = np.concatenate([np.zeros((10, 1, 3)), np.full((10, 1, 3), 0.2)], axis=1) + 0.01 * t * [1, 0, 0]
+        shift = 0.0 if texture is None else self.gain * float(np.asarray(texture)[..., 0].mean())
+        ee = ee + shift * np.array([0.0, 1.0, 0.0])
+        success = seed in self.ok and shift < self.fail_at
+        return EpisodeResult(
+            seed, success, 10, ee, np.zeros((10, 14)), None, np.zeros(10), np.zeros(10, bool), condition
+        )
+
+    def run(self, victim, seeds, reset_options_per_seed=None, condition=None, **_):
+        options = reset_options_per_seed or [None] * len(seeds)
+        self.calls.append((condition, [int(s) for s in seeds]))
+        textures = [None if not self.sphere else np.asarray(o["texture"]) for o in options]
+        return [self.episode(int(s), tex, condition) for s, tex in zip(seeds, textures, strict=True)]
+
+
+def multi_targets():
+    """Two victims x two tasks / modes: four targets, each with its own clean successes and sensitivity."""
+    specs = {  # name -> (victim, task, mode, clean successes of the pool 0..5, gain)
+        "a/transfer_cube/easy": ("a", "transfer_cube", "easy", [0, 2, 4], 0.10),
+        "a/transfer_cube/hard": ("a", "transfer_cube", "hard", [1, 3], 0.02),
+        "b/insertion/easy": ("b", "insertion", "easy", [0, 1, 2, 3, 4, 5], 0.50),
+        "b/insertion/hard": ("b", "insertion", "hard", [5], 0.0),
+    }
+    targets = []
+    for name, (victim, task, mode, ok, gain) in specs.items():
+        held_out_ok = list(range(100, 104))  # every held-out seed succeeds clean
+        clean = TexturedBackend([*ok, *held_out_ok], gain, sphere=False)
+        adv = TexturedBackend([*ok, *held_out_ok], gain)
+        targets.append(AttackTarget(name, victim, clean, adv, {"victim": victim, "task": task, "mode": mode}))
+    return targets
+
+
+def multi_attack(out, targets, iterations=2):
+    return UAOAttack(
+        targets,
+        out,
+        optimizer=SPSAConfig(c0=0.3, lr=0.1, update_rule="adam", c_decay=1.0),
+        iterations=iterations,
+        seed=3,
+        query=QueryConfig(
+            seed_pool_start=0,
+            seed_pool_size=6,
+            seeds_per_query=2,
+            eval_every=1,
+            eval_start_seed=100,
+            eval_n_episodes=4,
+        ),
+        texture_hw=(1, 1),
+        config_record={"test": "multi-target", "iterations": iterations},
+    )
+
+
+def test_multi_target_objective_is_the_mean_over_targets_each_with_its_own_clean_cache_and_seeds(tmp_path):
+    targets = multi_targets()
+    attack = multi_attack(tmp_path / "run", targets)
+    attack.run(progress=False)
+    records = read_log(attack.log_path)
+    assert len(records) == 2
+    for record in records:
+        assert set(record["targets"]) == {t.name for t in targets}
+        for label, key in (("plus", "losses_plus"), ("minus", "losses_minus")):
+            per_target = [record["targets"][t.name][label][0]["objective"] for t in targets]
+            # The objective told to SPSA is the plain mean over the four targets, not over their episodes.
+            assert record[key] == [float(np.mean(per_target))]
+            assert len(set(per_target)) > 1  # the targets do disagree (else the mean proves nothing)
+        for t in targets:
+            seeds = record["targets"][t.name]["seeds"]
+            # Each target draws its seeds from its own clean successes (b/insertion/hard has one).
+            assert set(seeds) <= t.clean.ok and len(seeds) == min(2, len(t.clean.ok & set(range(6))))
+            assert record["targets"][t.name]["plus"][0]["n_pairs"] == len(seeds)
+    # Clean rollouts ran once per target: its pool (prepare) and its held-out seeds, never again.
+    for t in targets:
+        assert t.clean.calls == [("clean", list(range(6))), ("clean", [100, 101, 102, 103])]
+        # Adversarial runs: one per iteration (both probes in one run) and one per held-out check.
+        assert [c for c, _ in t.adversarial.calls] == ["patch"] * 4
+    # The held-out check has a row per target, and the patch card names every victim, task and mode.
+    held = records[-1]["held_out"]
+    assert set(held) == {t.name for t in targets}
+    meta = Patch.load(attack.patch_dir).metadata
+    assert meta["targets"] == [t.name for t in targets]
+    assert (meta["victims"], meta["tasks"], meta["modes"]) == (
+        ["a", "b"],
+        ["insertion", "transfer_cube"],
+        ["easy", "hard"],
+    )
+
+
+def test_multi_target_objective_recomputed_from_the_episodes(tmp_path):
+    """The loss a probe gets is the mean over targets of `objective(clean, adv, δ)` on that target's
+    iteration seeds, recomputed here from the fake episodes."""
+    from lerobot_uao.attack.losses import objective
+    from lerobot_uao.attack.optimizer import Query
+
+    targets = multi_targets()
+    attack = multi_attack(tmp_path / "run", targets, iterations=1)
+    attack.prepare()
+    textures = np.array([np.full((1, 1, 3), 0.9), np.full((1, 1, 3), 0.1)])
+    query = Query(0, 7, textures, ("plus", "minus"))
+    scored = attack.score_rollouts(query)
+    draws = attack._draw(7)
+    for i, texture in enumerate(textures):
+        per_target = []
+        for t in targets:
+            seeds, augs = draws[t.name]
+            clean = [t.clean.episode(s, None, "clean") for s in seeds]
+            adv = [
+                t.adversarial.episode(s, np.asarray(a.apply_to_texture(texture)), "patch")
+                for s, a in zip(seeds, augs, strict=True)
+            ]
+            pairs = [(c, a) for c, a in zip(clean, adv, strict=True) if c.success]
+            per_target.append(
+                objective(
+                    [c for c, _ in pairs], [a for _, a in pairs], texture - 0.5, attack.weights
+                ).objective
+            )
+        assert scored.feedback.losses[i] == pytest.approx(float(np.mean(per_target)), abs=1e-12)
+    # The red probe hurts the sensitive targets, the dark one barely: the mean sees the difference.
+    assert scored.feedback.losses[0] < scored.feedback.losses[1]
+
+
+def test_patch_card_of_a_multi_target_patch_lists_victims_tasks_and_modes(tmp_path):
+    from lerobot_uao.hub import render_model_card
+
+    attack = multi_attack(tmp_path / "run", multi_targets(), iterations=1)
+    attack.run(progress=False)
+    card = render_model_card(attack.patch_dir)
+    assert "- **Victims**: `a`, `b`" in card
+    assert "- **Tasks**: `insertion`, `transfer_cube`" in card
+    assert "- **Modes**: `easy`, `hard`" in card
