@@ -24,6 +24,8 @@ POLICY_PATHS = {
     "insertion_colour_attack.json": "results/insertion_victim_long",
     "insertion_colour_eval.json": "results/insertion_victim_long",
     "insertion_colour_export.json": "results/insertion_victim_long",
+    "universal_insertion_eval.json": "results/insertion_victim_long",
+    "universal_red_insertion_hard_eval.json": "results/insertion_victim_long",
 }
 
 
@@ -42,8 +44,16 @@ def test_config_parses_and_names_committed_inputs(path, monkeypatch):
     policy_path = POLICY_PATHS.get(path.name)
     argv = [] if policy_path is None else [f"--policy.path={ROOT / policy_path}"]
     monkeypatch.setattr("sys.argv", ["lerobot-uao", *argv])  # the README's command line
+    monkeypatch.chdir(ROOT)  # the README's commands run at the root: `victims` paths are relative to it
     cfg = draccus.parse(config_class=COMMANDS[_command(path)], config_path=path, args=[])
-    if policy_path is None:
+    raw_victims = json.loads(path.read_text()).get("victims", [])
+    for spec in raw_victims:  # a multi-victim attack: shipped victims or committed checkpoints
+        assert spec in (*SHIPPED_VICTIMS, "expert") or (
+            spec.startswith("results/") and (ROOT / spec / "model.safetensors").is_file()
+        ), f"{path.name}: victim {spec!r} is neither shipped nor a committed checkpoint"
+    if raw_victims and policy_path is None and cfg.victim.name is None:
+        assert [e.label for e in cfg.victim_entries] == [Path(s).name for s in raw_victims]
+    elif policy_path is None:
         assert cfg.victim.name in (*SHIPPED_VICTIMS, "expert")  # committed victims only
     else:
         assert cfg.victim.name is None and cfg.policy.pretrained_path == ROOT / policy_path
