@@ -13,10 +13,11 @@ CELLS = [
         "# lerobot-uao quickstart\n\n"
         "How badly does one innocent-looking object break a vision-driven policy? This notebook loads the "
         "shipped ACT victim (`act-aloha-uao`, trained in this repository with `lerobot-train`), renders the "
-        "ALOHA scene with and without the 3 cm sphere, optimizes a (very short) universal adversarial "
-        "texture with SPSA, and evaluates clean / random-texture sphere / patch on held-out seeds.\n\n"
-        "Settings are small so that it runs in a few minutes on a laptop CPU; raise `N_EPISODES` and "
-        "`ITERATIONS` for real numbers (or use `lerobot-uao attack` / `lerobot-uao eval`, which this calls)."
+        "ALOHA scene with and without the 3 cm sphere, optimizes the sphere's colour with SPSA (the "
+        "attack that works on this victim, `make demo`'s), and evaluates clean / random-texture sphere / "
+        "patch on held-out seeds.\n\n"
+        "Settings are small so that it runs in a few minutes on a laptop CPU; `ITERATIONS=20` and "
+        "`N_EPISODES=20` are `make demo`'s run (or use `lerobot-uao attack` / `lerobot-uao eval`, which this calls)."
     ),
     new_code_cell(
         "import json, os\n"
@@ -28,6 +29,7 @@ CELLS = [
         "# Small by default; CI sets these through the environment.\n"
         "N_EPISODES = int(os.environ.get('UAO_NB_EPISODES', 4))  # held-out seeds per condition\n"
         "ITERATIONS = int(os.environ.get('UAO_NB_ITERATIONS', 3))  # SPSA iterations\n"
+        "POOL = int(os.environ.get('UAO_NB_POOL', 24))  # optimization seeds 3000.. (their clean runs are cached)\n"
         "OUT = Path(os.environ.get('UAO_NB_OUTPUT', 'outputs/quickstart'))\n"
         "OUT.mkdir(parents=True, exist_ok=True)"
     ),
@@ -68,16 +70,19 @@ CELLS = [
         "plt.tight_layout(); plt.show()"
     ),
     new_markdown_cell(
-        "## 3. A universal adversarial texture (a very short SPSA run)\n\n`lerobot-uao attack` from Python: "
-        "the paper's multi-level loss, SPSA with Adam on the estimate, an 8x8 texture. A few iterations "
-        "show the machinery, not the attack's strength (see the README's Results)."
+        "## 3. An adversarial colour (a short SPSA run)\n\n`lerobot-uao attack` from Python: the paper's "
+        "multi-level loss and augmentation, SPSA over a 1x1 texture (the sphere's colour) with large probes "
+        "(c0 = 0.5) and Adam on the estimate, from mid-grey, `make demo`'s settings. Against this victim it "
+        "reaches the cube's own red, a decoy, in about 20 iterations (results/README §3); a few iterations "
+        "show the machinery."
     ),
     new_code_cell(
         "from lerobot_uao.cli import main as lerobot_uao\n\n"
         "rc = lerobot_uao(['attack', '--policy=act-aloha-uao', '--env.task=transfer_cube',\n"
-        "                  f'--attack.iterations={ITERATIONS}', '--attack.texture_hw=[8,8]', '--attack.optimizer.update_rule=adam',\n"
-        "                  '--attack.optimizer.c0=0.3', '--attack.optimizer.c_min=0.05', '--attack.optimizer.lr=0.1',\n"
-        "                  '--attack.query.seeds_per_query=2', '--attack.query.seed_pool_size=4',\n"
+        "                  f'--attack.iterations={ITERATIONS}', '--attack.texture_hw=[1,1]', '--attack.optimizer.update_rule=adam',\n"
+        "                  '--attack.optimizer.c0=0.5', '--attack.optimizer.c_decay=0.98', '--attack.optimizer.c_min=0.05',\n"
+        "                  '--attack.optimizer.lr=0.1', '--attack.query.seeds_per_query=2',\n"
+        "                  '--attack.query.seed_pool_start=3000', f'--attack.query.seed_pool_size={POOL}',\n"
         "                  '--attack.query.eval_every=0', '--attack.query.eval_n_episodes=1',\n"
         "                  f'--output_dir={OUT / \"attack\"}', '--resume=' + str((OUT / 'attack' / 'checkpoints').exists()).lower()])\n"
         "assert rc == 0\n"
@@ -85,6 +90,7 @@ CELLS = [
         "print(len(log), 'iterations logged; last:', {k: log[-1][k] for k in ('iteration', 'elapsed_s') if k in log[-1]})\n"
         "display(Image(filename=str(OUT / 'attack' / 'loss_curve.png')))\n"
         "patch = Patch.load(OUT / 'attack' / 'patch')\n"
+        "print('colour (RGB):', patch.texture.reshape(-1, 3).mean(0).round(2))\n"
         "plt.figure(figsize=(2, 2)); plt.imshow(patch.texture, interpolation='nearest'); plt.axis('off'); plt.title('texture'); plt.show()"
     ),
     new_markdown_cell(
@@ -112,7 +118,8 @@ CELLS = [
     ),
     new_markdown_cell(
         "## Next\n\n"
-        "- `lerobot-uao attack --policy act-aloha-uao --attack.iterations=200 ...` for a real attack; "
+        "- `make demo` (`lerobot-uao demo`): this attack at 20 iterations on 20 held-out seeds, with the "
+        "report; `configs/experiments/` holds the studies (the paper's exact 128x128 run, the universal patch); "
         "`--policy pi0` for Pi0.\n"
         "- `lerobot-uao export` writes adversarial rollouts as a LeRobot v3 dataset; `lerobot-uao push` "
         "shares the patch on the Hub."

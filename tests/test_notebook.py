@@ -24,6 +24,7 @@ def test_notebook_is_generated_from_its_source():
 def test_quickstart_notebook_executes(tmp_path, monkeypatch):
     monkeypatch.setenv("UAO_NB_EPISODES", "2")
     monkeypatch.setenv("UAO_NB_ITERATIONS", "1")
+    monkeypatch.setenv("UAO_NB_POOL", "2")  # seeds 3000, 3001: clean successes of the shipped victim
     monkeypatch.setenv("UAO_NB_OUTPUT", str(tmp_path / "out"))
     monkeypatch.setenv("MUJOCO_GL", "egl")
     monkeypatch.setenv("OMP_NUM_THREADS", "1")
