@@ -1,11 +1,14 @@
 """Measure a shipped victim's clean success with `lerobot-uao eval` and `lerobot-eval`; write `eval_summary.json`.
 
     python tools/eval_victim.py --name act-aloha-uao --n_episodes 50 --batch_size 2
+    python tools/eval_victim.py --path results/hardened_victim --n_episodes 50   # committed outside the wheel
 
 Both tools run the same checkpoint, scene (the checkpoint's `uao_env.json`), seeds (lerobot-eval's,
 `seed`, `seed`+1, ...; the training demos used seeds 0..99, or those in the checkpoint's `demos.json`)
 and batching. The per-seed successes must be identical; the summary records both lists, the success
-rate with its Wilson 95 % interval, and the commands.
+rate with its Wilson 95 % interval, and the commands. A shipped victim (`--name`) also gets its model
+card (`README.md`); a packaged checkpoint elsewhere (`--path`, loaded with `--policy.path=`) only the
+summary, its card being its study's to write.
 """
 
 import argparse
@@ -20,7 +23,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from lerobot_uao.metrics import wilson_interval  # noqa: E402
-from lerobot_uao.victims import checkpoint_scene, shipped_checkpoint, shipped_env_flags  # noqa: E402
+from lerobot_uao.victims import (  # noqa: E402
+    checkpoint_env_flags,
+    checkpoint_scene,
+    shipped_checkpoint,
+    shipped_env_flags,
+)
 
 
 def _run(cmd: list[str]) -> float:
@@ -135,6 +143,7 @@ def main() -> None:
     """Command line: see the module docstring."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--name", default="act-aloha-uao")
+    ap.add_argument("--path", type=Path, default=None, help="a packaged checkpoint dir instead of --name")
     ap.add_argument("--task", default=None, help="default: the task it was trained on (uao_env.json)")
     ap.add_argument("--n_episodes", type=int, default=50)
     ap.add_argument("--batch_size", type=int, default=2)
@@ -143,7 +152,14 @@ def main() -> None:
     ap.add_argument("--note", default="", help="a paragraph for the model card (how this run differed)")
     args = ap.parse_args()
 
-    ckpt = shipped_checkpoint(args.name)
+    if args.path is not None:
+        if not (args.path / "model.safetensors").is_file() or not (args.path / "uao_env.json").is_file():
+            ap.error(f"--path {args.path} is not a packaged checkpoint (model.safetensors, uao_env.json)")
+        ckpt, args.name = args.path, args.path.name
+        policy_flag, env_flags = f"--policy.path={ckpt}", checkpoint_env_flags(ckpt)
+    else:
+        ckpt = shipped_checkpoint(args.name)
+        policy_flag, env_flags = f"--policy={args.name}", shipped_env_flags(args.name)
     if args.task is None:
         args.task = checkpoint_scene(ckpt).get("task", "transfer_cube")
     bindir = Path(sys.executable).parent
@@ -155,12 +171,13 @@ def main() -> None:
         f"--seed={args.seed}",
     ]
     uao_cmd = [
-        str(bindir / "lerobot-uao"), "eval", f"--policy={args.name}", f"--env.task={args.task}",
+        str(bindir / "lerobot-uao"), "eval", policy_flag, *(env_flags if args.path else []),
+        f"--env.task={args.task}",
         "--conditions=[clean]", "--eval.n_videos=0", *common, f"--output_dir={out / 'lerobot_uao_eval'}",
     ]  # fmt: skip
     lerobot_cmd = [
         str(bindir / "lerobot-eval"), f"--policy.path={ckpt}", "--env.type=aloha_uao",
-        *shipped_env_flags(args.name), f"--env.task={args.task}", "--env.sphere=false", *common,
+        *env_flags, f"--env.task={args.task}", "--env.sphere=false", *common,
         f"--output_dir={out / 'lerobot_eval'}",
     ]  # fmt: skip
     t_uao = _run(uao_cmd)
@@ -194,7 +211,8 @@ def main() -> None:
         },
     }
     (ckpt / "eval_summary.json").write_text(json.dumps(summary, indent=1) + "\n")
-    write_card(ckpt, summary, args.note)
+    if args.path is None:
+        write_card(ckpt, summary, args.note)
     print(json.dumps(summary["headline"], indent=1))
     if uao_success != lerobot_success:
         sys.exit("error: lerobot-uao eval and lerobot-eval disagree on some seeds")

@@ -11,8 +11,14 @@ the existing parameters, which casts), writes `uao_env.json` (the task and scene
 parsed from lerobot-train's log, and `demos.json` (the training demonstrations' seeds, read from the
 dataset `lerobot-uao record-demos` wrote, when it is on this machine). A run started from
 `--policy.path=` a `tools/warm_start.py` output keeps that output's `warm_start.json` (source and
-added inputs) for the model card. The evaluation summary (`eval_summary.json`) is added by
-`tools/eval_victim.py`.
+added inputs) for the model card; a run that fine-tuned a committed checkpoint (a hardened victim,
+`--policy.path=lerobot_uao/checkpoints/act-aloha-uao`) records that checkpoint's path in the repository.
+The evaluation summary (`eval_summary.json`) is added by `tools/eval_victim.py`.
+
+A checkpoint committed outside the wheel (under `results/`, loaded with `--policy.path=`) takes `--dest`:
+
+    python tools/package_victim.py --run outputs/train/act_aloha_uao_transfer_cube_hardened \
+        --log train_hardened.log --name hardened_victim --dest results
 
 `--curve_only DIR` writes only the training curve (`training_log.json`, `training_curve.png`) of a
 run that is not shipped, e.g. one stopped early:
@@ -161,6 +167,21 @@ def demos_record(root: str | None, repo_id: str) -> dict | None:
     return {"repo_id": repo_id, "first_seed": min(seeds), "last_seed": max(seeds), "n_episodes": len(seeds)}
 
 
+def initialization(init: str, name: str) -> str:
+    """The `policy.pretrained_path` a packaged run records, free of this machine's paths.
+
+    A `tools/warm_start.py` output is recorded as the recipe's `outputs/warm_start/<name>`; a committed
+    checkpoint of this repository that a run fine-tuned (a hardened victim starts from
+    `lerobot_uao/checkpoints/act-aloha-uao`) as its path in the repository; anything else unchanged.
+    """
+    if (Path(init) / "warm_start.json").is_file():
+        return f"outputs/warm_start/{name}"
+    repo = Path(__file__).resolve().parents[1]
+    if Path(init).is_dir() and Path(init).resolve().is_relative_to(repo):
+        return Path(init).resolve().relative_to(repo).as_posix()
+    return init
+
+
 def main() -> None:
     """Command line: see the module docstring."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -198,12 +219,12 @@ def main() -> None:
     # Machine-specific paths of the run: the recipe reads the dataset from $HF_LEROBOT_HOME/<repo_id>.
     train_cfg["dataset"]["root"] = None
     train_cfg["output_dir"] = f"outputs/train/{train_cfg.get('job_name') or args.name}"
-    # A warm start: keep what it widened (its source and the added inputs) for the model card.
     init = train_cfg["policy"].get("pretrained_path")
     if init:
+        train_cfg["policy"]["pretrained_path"] = initialization(init, args.name)
         if (Path(init) / "warm_start.json").is_file():
+            # A warm start: keep what it widened (its source and the added inputs) for the model card.
             shutil.copy2(Path(init) / "warm_start.json", dest / "warm_start.json")
-        train_cfg["policy"]["pretrained_path"] = f"outputs/warm_start/{args.name}"
     (dest / "train_config.json").write_text(json.dumps(train_cfg, indent=4) + "\n")
     demos = demos_record(src_dataset_root, train_cfg["dataset"]["repo_id"])
     if demos is not None:

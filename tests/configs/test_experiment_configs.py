@@ -24,6 +24,18 @@ POLICY_PATHS = {
     "insertion_colour_attack.json": "results/insertion_victim_long",
     "insertion_colour_eval.json": "results/insertion_victim_long",
     "insertion_colour_export.json": "results/insertion_victim_long",
+    **{
+        f"hardened_{study}.json": "results/hardened_victim"
+        for study in (
+            "colour_eval",
+            "insertion_colour_eval",
+            "random128_eval",
+            "adaptive_attack",
+            "adaptive_eval",
+            "after_colour_export",
+            "after_adaptive_export",
+        )
+    },
 }
 
 
@@ -79,32 +91,46 @@ def test_documents_name_only_configs_and_files_that_exist(doc):
         assert (base / target).is_file(), f"{doc} links to a missing file {target}"
 
 
-# Committed insertion checkpoints and the inference mode their config carries; each must give its
-# transfer_eval study's clean episodes.
+# Committed checkpoints outside the wheel (loaded with `--policy.path=`): the inference mode their config
+# carries, and the study whose clean episodes they must give.
 REPRODUCED = {
-    "results/insertion_victim_warm": {"n_action_steps": 1, "temporal_ensemble_coeff": 0.01},
-    "results/insertion_victim_long": {"n_action_steps": 100, "temporal_ensemble_coeff": None},
+    "results/insertion_victim_warm": (
+        {"n_action_steps": 1, "temporal_ensemble_coeff": 0.01},
+        "results/insertion_victim_warm/transfer_eval",
+    ),
+    "results/insertion_victim_long": (
+        {"n_action_steps": 100, "temporal_ensemble_coeff": None},
+        "results/insertion_victim_long/transfer_eval",
+    ),
+    "results/hardened_victim": (
+        {"n_action_steps": 100, "temporal_ensemble_coeff": None},
+        "results/hardened/colour_eval",
+    ),
 }
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("ckpt", "inference"), REPRODUCED.items(), ids=[Path(c).name for c in REPRODUCED])
-def test_an_insertion_checkpoint_reproduces_its_committed_clean_episodes(ckpt, inference, tmp_path):
-    """A committed insertion victim (weights and inference mode in its config) gives its study's clean
-    episodes on the first seeds, outcome and length alike, so the rows built on it rest on these files."""
+@pytest.mark.parametrize(
+    ("ckpt", "inference", "study_dir"),
+    [(c, *v) for c, v in REPRODUCED.items()],
+    ids=[Path(c).name for c in REPRODUCED],
+)
+def test_a_committed_checkpoint_reproduces_its_committed_clean_episodes(ckpt, inference, study_dir, tmp_path):
+    """A committed victim (weights and inference mode in its config) gives its study's clean episodes on
+    the first seeds, outcome and length alike, so the rows built on it rest on these files."""
     from lerobot_uao.cli import main as cli
 
     ckpt = ROOT / ckpt
     config = json.loads((ckpt / "config.json").read_text())
     assert {k: config[k] for k in inference} == inference
-    study = json.loads((ckpt / "transfer_eval" / "metrics.json").read_text())
+    study = json.loads((ROOT / study_dir / "metrics.json").read_text())
     n = 4
     rc = cli(
         [
             "eval",
             f"--policy.path={ckpt}",
             "--env.type=aloha_uao",
-            *checkpoint_env_flags(ckpt),  # its uao_env.json: task insertion, top camera, 120x160, fast
+            *checkpoint_env_flags(ckpt),  # its uao_env.json: task, top camera, 120x160, fast
             "--conditions=[clean]",
             f"--eval.n_episodes={n}",
             "--eval.batch_size=2",  # the study's batches: its first two

@@ -79,3 +79,14 @@ def test_demos_record_reads_the_datasets_episode_seeds(tool, tmp_path):
         "last_seed": 5003,
         "n_episodes": 3,
     }
+
+
+def test_initialization_records_a_path_free_of_this_machine(tool, tmp_path):
+    """A fine-tuned committed checkpoint is recorded by its path in the repository, a warm start by the
+    recipe's output, and anything else as given."""
+    assert tool.initialization(str(SHIPPED), "hardened_victim") == "lerobot_uao/checkpoints/act-aloha-uao"
+    warm = tmp_path / "warm"
+    warm.mkdir()
+    (warm / "warm_start.json").write_text("{}")
+    assert tool.initialization(str(warm), "act-aloha-uao-3cam") == "outputs/warm_start/act-aloha-uao-3cam"
+    assert tool.initialization("me/some-hub-policy", "x") == "me/some-hub-policy"
