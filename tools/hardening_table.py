@@ -85,7 +85,7 @@ def to_markdown(entries: list[dict]) -> str:
     """The hardening table: both victims' SRs and ΔSR, and the paired changes."""
     lines = [
         "| Sphere | Seeds | Clean SR before → after (%) | Sphere SR before → after (%) | ΔSR before (pp) "
-        "| ΔSR after (pp) | ΔSR reduction (pp) | TD before → after (m) |",
+        "| ΔSR after (pp) | ΔSR reduction (pp) | TD before → after |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for e in entries:
