@@ -174,7 +174,7 @@ def test_cli_multi_target_attack_end_to_end(tmp_path, capsys):
             f"--env.observation_height={H}",
             f"--env.observation_width={W}",
             "--env.render_quality=fast",
-            "--env.episode_length=150",
+            "--env.episode_length=400",  # the expert inserts the peg at about step 300
             "--attack.iterations=2",
             "--attack.texture_hw=[1,1]",
             "--attack.optimizer.c0=0.5",
