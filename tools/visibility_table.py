@@ -18,7 +18,7 @@ from pathlib import Path
 
 HEADER = (
     "| Preset | Sphere rendered in | Placements it saw at reset | Clean SR (%) | Random SR (%) "
-    "| Patch SR (%) | ΔSR patch (pp) | TD patch (m) |\n|---|---|---|---|---|---|---|---|"
+    "| Patch SR (%) | ΔSR patch (pp) | TD patch |\n|---|---|---|---|---|---|---|---|"
 )
 
 
